@@ -1,0 +1,11 @@
+"""kust — low-thrust multi-target trajectory optimisation (the numerics core).
+
+Units everywhere in the public API and in files: km, km/s, kg, N, s; epochs in MJD (plain MJD, as GTOC4).
+GTOC4 work is in the J2000 heliocentric ecliptic frame; Tmin lunar work in EME2000/ICRF equatorial axes
+(geocentric, and Moon-centred with parallel axes). Vectors are arrays of shape (n, 3); vectorised kernels
+report per-element failure as status arrays. Classical elements are ordered (a, e, i, lan, argp, M|nu).
+
+This package is pure numerics and data: it imports no transport, codec or recording library.
+"""
+
+__version__ = "0.1.0"

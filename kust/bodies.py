@@ -1,0 +1,179 @@
+"""GTOC4 bodies: the shipped asteroid file, Earth, and their ephemerides.
+
+Elements are J2000 heliocentric ecliptic; states come out in km and km/s; epochs are MJD.
+Each asteroid row carries its own osculating epoch (one row differs from the rest) and it is honoured.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from . import constants as C
+from .elements import elements_to_state
+from .errors import InputError, UnknownBodyError
+
+EARTH = "EARTH"
+_FIELDS = ("name", "epoch_mjd", "a_au", "e", "i_deg", "lan_deg", "argp_deg", "m_deg")
+
+
+class BodyFileError(InputError):
+    """A malformed body file: the message names the file, line and field."""
+
+
+@dataclass(frozen=True)
+class BodySet:
+    """A set of bodies on Keplerian orbits about the Sun.
+
+    names: tuple of n names; epoch_mjd: (n,) osculating epochs; elements: (n, 5) of
+    (a km, e, i rad, lan rad, argp rad); m0: (n,) mean anomaly at epoch (rad); n_rad_s: (n,) mean motion.
+    """
+
+    names: tuple
+    epoch_mjd: np.ndarray
+    elements: np.ndarray
+    m0: np.ndarray
+    mu: float = C.MU_SUN
+    source: str = ""
+    _index: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not self._index:
+            self._index.update({nm: k for k, nm in enumerate(self.names)})
+
+    def __len__(self):
+        return len(self.names)
+
+    @property
+    def mean_motion(self) -> np.ndarray:
+        """Mean motion, rad/s."""
+        a = self.elements[:, 0]
+        return np.sqrt(self.mu / a**3)
+
+    def index(self, names) -> np.ndarray:
+        """Row indices of ``names`` (a str or a sequence); raises KeyError naming the unknown body."""
+        if isinstance(names, str):
+            names = [names]
+        out = np.empty(len(names), dtype=np.int64)
+        for k, nm in enumerate(names):
+            try:
+                out[k] = self._index[nm]
+            except KeyError:
+                raise UnknownBodyError(f"unknown body {nm!r} (expected one of the {len(self)} names of {self.source or 'the set'})") from None
+        return out
+
+    def __contains__(self, name) -> bool:
+        return name in self._index
+
+    def state_at(self, idx, mjd):
+        """States ``(r, v)`` (n, 3) of rows ``idx`` at epochs ``mjd`` (broadcast together)."""
+        idx, mjd = np.broadcast_arrays(np.asarray(idx, dtype=np.int64), np.asarray(mjd, dtype=np.float64))
+        idx = idx.ravel()
+        mjd = mjd.ravel()
+        el = self.elements[idx]
+        ma = self.m0[idx] + self.mean_motion[idx] * (mjd - self.epoch_mjd[idx]) * C.DAY
+        return elements_to_state(el, np.mod(ma, 2.0 * math.pi), self.mu)
+
+
+def _parse_float(text, path, lineno, fieldname):
+    try:
+        x = float(text)
+    except ValueError:
+        raise BodyFileError(f"{path}:{lineno}: field {fieldname!r}: expected a number, got {text!r}") from None
+    if not math.isfinite(x):
+        raise BodyFileError(f"{path}:{lineno}: field {fieldname!r}: expected a finite number, got {text!r}")
+    return x
+
+
+def parse_asteroid_file(path) -> BodySet:
+    """Read a GTOC4-format asteroid file.
+
+    Lines starting with '#' and blank lines are skipped; each other line holds
+    ``'NAME' epoch_mjd a_au e i_deg lan_deg argp_deg m_deg``.
+    Raises BodyFileError naming the file, line and field on any malformed content.
+    """
+    path = Path(path)
+    names, rows = [], []
+    seen = {}
+    with open(path, encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            parts = s.split()
+            if len(parts) != len(_FIELDS):
+                missing = _FIELDS[len(parts)] if len(parts) < len(_FIELDS) else None
+                what = f"missing field {missing!r}" if missing else f"{len(parts) - len(_FIELDS)} extra field(s)"
+                raise BodyFileError(f"{path}:{lineno}: expected {len(_FIELDS)} fields {_FIELDS}, got {len(parts)} ({what})")
+            name = parts[0].strip("'\"")
+            if not name:
+                raise BodyFileError(f"{path}:{lineno}: field 'name': expected a non-empty name, got {parts[0]!r}")
+            if name in seen or name.upper() == EARTH:
+                why = f"duplicate of line {seen[name]}" if name in seen else "reserved for Earth"
+                raise BodyFileError(f"{path}:{lineno}: field 'name': {name!r} is {why}")
+            seen[name] = lineno
+            vals = [_parse_float(t, path, lineno, f) for t, f in zip(parts[1:], _FIELDS[1:])]
+            epoch, a, e, inc, lan, argp, m = vals
+            if not a > 0:
+                raise BodyFileError(f"{path}:{lineno}: field 'a_au': expected a > 0, got {a!r}")
+            if not 0 <= e < 1:
+                raise BodyFileError(f"{path}:{lineno}: field 'e': expected 0 <= e < 1, got {e!r}")
+            if not 0 <= inc <= 180:
+                raise BodyFileError(f"{path}:{lineno}: field 'i_deg': expected 0 <= i <= 180, got {inc!r}")
+            names.append(name)
+            rows.append(vals)
+    if not rows:
+        raise BodyFileError(f"{path}: no bodies found (expected lines of {_FIELDS})")
+    arr = np.array(rows, dtype=np.float64)
+    deg = math.pi / 180.0
+    elements = np.column_stack([arr[:, 1] * C.AU, arr[:, 2], arr[:, 3] * deg, arr[:, 4] * deg, arr[:, 5] * deg])
+    return BodySet(tuple(names), arr[:, 0].copy(), elements, arr[:, 6] * deg, C.MU_SUN, str(path))
+
+
+def asteroid_file() -> Path:
+    """Path of the shipped GTOC4 asteroid file."""
+    return Path(str(resources.files("kust") / "data" / "gtoc4_asteroids.txt"))
+
+
+@lru_cache(maxsize=1)
+def load_gtoc4() -> BodySet:
+    """The 1436 GTOC4 asteroids shipped with kust."""
+    return parse_asteroid_file(asteroid_file())
+
+
+@lru_cache(maxsize=1)
+def earth() -> BodySet:
+    """Earth from the official GTOC4 elements (epoch 54000 MJD)."""
+    E = C.EARTH_ELEMENTS
+    deg = math.pi / 180.0
+    el = np.array([[E["a_au"] * C.AU, E["e"], E["i_deg"] * deg, E["lan_deg"] * deg, E["argp_deg"] * deg]])
+    return BodySet((EARTH,), np.array([E["epoch_mjd"]]), el, np.array([E["m_deg"] * deg]), C.MU_SUN, "GTOC4 Earth")
+
+
+@lru_cache(maxsize=1)
+def gtoc4_with_earth() -> BodySet:
+    """Earth (row 0) followed by the 1436 asteroids: one table for mixed lookups."""
+    a, e = load_gtoc4(), earth()
+    return BodySet(
+        e.names + a.names,
+        np.concatenate([e.epoch_mjd, a.epoch_mjd]),
+        np.concatenate([e.elements, a.elements]),
+        np.concatenate([e.m0, a.m0]),
+        C.MU_SUN,
+        a.source,
+    )
+
+
+def state(names, mjd):
+    """Heliocentric ecliptic J2000 states of GTOC4 bodies.
+
+    names: a name or a sequence of names ("EARTH" is Earth); mjd: scalar or array. Names and epochs are
+    broadcast together. Returns ``(r, v)``, arrays (n, 3) in km and km/s.
+    """
+    table = gtoc4_with_earth()
+    return table.state_at(table.index(names), mjd)

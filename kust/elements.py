@@ -1,0 +1,138 @@
+"""Classical Keplerian elements <-> Cartesian states (vectorised, numba-compiled).
+
+Elements are (a, e, i, lan, argp, M) with a in km, angles in radians, M the mean anomaly;
+states are positions in km and velocities in km/s in the frame the elements refer to.
+Elliptic orbits only for the mean-anomaly form (0 <= e < 1); ``state_to_elements`` also returns
+the true anomaly so hyperbolic states convert without loss.
+"""
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def solve_kepler_elliptic(m, e):
+    """Eccentric anomaly E with E - e sin E = m (radians), Newton from a third-order start."""
+    m = m % _TWO_PI
+    if m > math.pi:
+        m -= _TWO_PI
+    ea = m + e * math.sin(m) if e < 0.8 else (math.pi if m >= 0.0 else -math.pi)
+    for _ in range(50):
+        f = ea - e * math.sin(ea) - m
+        fp = 1.0 - e * math.cos(ea)
+        fpp = e * math.sin(ea)
+        d = -f / fp
+        d = -f / (fp + 0.5 * d * fpp)  # Halley correction
+        ea += d
+        if abs(d) < 1e-15 * max(1.0, abs(ea)):
+            break
+    return ea
+
+
+@njit(cache=True)
+def _elements_to_state_one(a, e, inc, lan, argp, ma, mu, out_r, out_v):
+    ea = solve_kepler_elliptic(ma, e)
+    ce, se = math.cos(ea), math.sin(ea)
+    b = a * math.sqrt(1.0 - e * e)
+    # perifocal position and velocity
+    xp = a * (ce - e)
+    yp = b * se
+    n = math.sqrt(mu / (a * a * a))
+    rdenom = 1.0 - e * ce
+    vxp = -a * n * se / rdenom
+    vyp = b * n * ce / rdenom
+    cO, sO = math.cos(lan), math.sin(lan)
+    cw, sw = math.cos(argp), math.sin(argp)
+    ci, si = math.cos(inc), math.sin(inc)
+    p11 = cO * cw - sO * sw * ci
+    p12 = -cO * sw - sO * cw * ci
+    p21 = sO * cw + cO * sw * ci
+    p22 = -sO * sw + cO * cw * ci
+    p31 = sw * si
+    p32 = cw * si
+    out_r[0] = p11 * xp + p12 * yp
+    out_r[1] = p21 * xp + p22 * yp
+    out_r[2] = p31 * xp + p32 * yp
+    out_v[0] = p11 * vxp + p12 * vyp
+    out_v[1] = p21 * vxp + p22 * vyp
+    out_v[2] = p31 * vxp + p32 * vyp
+
+
+@njit(cache=True)
+def _elements_to_state_serial(el, ma, mu, r, v):
+    for k in range(el.shape[0]):
+        _elements_to_state_one(el[k, 0], el[k, 1], el[k, 2], el[k, 3], el[k, 4], ma[k], mu, r[k], v[k])
+
+
+@njit(cache=True, parallel=True)
+def _elements_to_state_parallel(el, ma, mu, r, v):
+    for k in prange(el.shape[0]):
+        _elements_to_state_one(el[k, 0], el[k, 1], el[k, 2], el[k, 3], el[k, 4], ma[k], mu, r[k], v[k])
+
+
+PARALLEL_THRESHOLD = 20000
+"""Batches at least this large use all cores (numba prange); smaller ones stay serial."""
+
+
+def elements_to_state(elements, mean_anomaly, mu):
+    """Cartesian states of elliptic orbits.
+
+    elements: array (n, 5) of (a km, e, i, lan, argp) in radians; mean_anomaly: array (n,) radians.
+    Returns ``(r, v)``, arrays (n, 3) in km and km/s.
+    """
+    el = np.ascontiguousarray(elements, dtype=np.float64)
+    ma = np.ascontiguousarray(mean_anomaly, dtype=np.float64)
+    if el.ndim != 2 or el.shape[1] != 5 or ma.shape != (el.shape[0],):
+        raise ValueError(f"expected elements (n, 5) and mean_anomaly (n,), got {el.shape} and {ma.shape}")
+    r = np.empty((el.shape[0], 3))
+    v = np.empty((el.shape[0], 3))
+    kernel = _elements_to_state_parallel if el.shape[0] >= PARALLEL_THRESHOLD else _elements_to_state_serial
+    kernel(el, ma, float(mu), r, v)
+    return r, v
+
+
+def state_to_elements(r, v, mu):
+    """Classical elements of Cartesian states.
+
+    r, v: arrays (n, 3) (or (3,)). Returns a dict of arrays: ``a`` (km, negative for hyperbolae),
+    ``e``, ``i``, ``lan``, ``argp``, ``nu`` (true anomaly), all angles in radians in [0, 2 pi)
+    (i in [0, pi]). Circular/equatorial degeneracies put the undefined angle at zero
+    (lan = 0 when equatorial, argp = 0 when circular) and carry the angle into the next one.
+    """
+    r = np.atleast_2d(np.asarray(r, dtype=np.float64))
+    v = np.atleast_2d(np.asarray(v, dtype=np.float64))
+    h = np.cross(r, v)
+    hn = np.linalg.norm(h, axis=1)
+    rn = np.linalg.norm(r, axis=1)
+    ev = np.cross(v, h) / mu - r / rn[:, None]
+    e = np.linalg.norm(ev, axis=1)
+    energy = 0.5 * np.einsum("ij,ij->i", v, v) - mu / rn
+    a = -mu / (2.0 * energy)
+    inc = np.arccos(np.clip(h[:, 2] / hn, -1.0, 1.0))
+    node = np.stack([-h[:, 1], h[:, 0], np.zeros_like(hn)], axis=1)
+    nn = np.linalg.norm(node, axis=1)
+    tiny = 1e-11
+    equatorial = nn < tiny * hn
+    circular = e < tiny
+    nhat = np.where(equatorial[:, None], np.array([1.0, 0.0, 0.0]), node / np.where(nn > 0, nn, 1.0)[:, None])
+    lan = np.where(equatorial, 0.0, np.arctan2(nhat[:, 1], nhat[:, 0]))
+    # in-plane basis: nhat and hhat x nhat
+    hhat = h / hn[:, None]
+    m_axis = np.cross(hhat, nhat)
+    ehat = np.where(circular[:, None], nhat, ev / np.where(e > 0, e, 1.0)[:, None])
+    argp = np.arctan2(np.einsum("ij,ij->i", ehat, m_axis), np.einsum("ij,ij->i", ehat, nhat))
+    argp = np.where(circular, 0.0, argp)
+    q_axis = np.cross(hhat, ehat)
+    nu = np.arctan2(np.einsum("ij,ij->i", r, q_axis), np.einsum("ij,ij->i", r, ehat))
+    return {
+        "a": a,
+        "e": e,
+        "i": inc,
+        "lan": np.mod(lan, 2 * np.pi),
+        "argp": np.mod(argp, 2 * np.pi),
+        "nu": np.mod(nu, 2 * np.pi),
+    }

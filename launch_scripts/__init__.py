@@ -1,0 +1,1 @@
+"""Start a local kust swarm as processes; configs for local runs."""
