@@ -13,9 +13,10 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+from numba import njit, prange
 
 from . import constants as C
-from .elements import elements_to_state
+from .elements import PARALLEL_THRESHOLD, perifocal_basis, state_from_basis
 from .errors import InputError, UnknownBodyError
 
 EARTH = "EARTH"
@@ -45,6 +46,10 @@ class BodySet:
     def __post_init__(self):
         if not self._index:
             self._index.update({nm: k for k, nm in enumerate(self.names)})
+        object.__setattr__(self, "_n_rad_day", np.sqrt(self.mu / self.elements[:, 0] ** 3) * C.DAY)
+        p, q = perifocal_basis(self.elements[:, 2], self.elements[:, 3], self.elements[:, 4])
+        object.__setattr__(self, "_p", np.ascontiguousarray(p))
+        object.__setattr__(self, "_q", np.ascontiguousarray(q))
 
     def __len__(self):
         return len(self.names)
@@ -52,8 +57,7 @@ class BodySet:
     @property
     def mean_motion(self) -> np.ndarray:
         """Mean motion, rad/s."""
-        a = self.elements[:, 0]
-        return np.sqrt(self.mu / a**3)
+        return self._n_rad_day / C.DAY
 
     def index(self, names) -> np.ndarray:
         """Row indices of ``names`` (a str or a sequence); raises KeyError naming the unknown body."""
@@ -72,12 +76,39 @@ class BodySet:
 
     def state_at(self, idx, mjd):
         """States ``(r, v)`` (n, 3) of rows ``idx`` at epochs ``mjd`` (broadcast together)."""
-        idx, mjd = np.broadcast_arrays(np.asarray(idx, dtype=np.int64), np.asarray(mjd, dtype=np.float64))
-        idx = idx.ravel()
-        mjd = mjd.ravel()
-        el = self.elements[idx]
-        ma = self.m0[idx] + self.mean_motion[idx] * (mjd - self.epoch_mjd[idx]) * C.DAY
-        return elements_to_state(el, np.mod(ma, 2.0 * math.pi), self.mu)
+        idx = np.asarray(idx, dtype=np.int64)
+        mjd = np.asarray(mjd, dtype=np.float64)
+        n = np.broadcast_shapes(idx.shape, mjd.shape)
+        n = int(np.prod(n)) if n else 1
+        if idx.size not in (1, n) or mjd.size not in (1, n):
+            raise ValueError(f"expected idx and mjd that broadcast together, got shapes {idx.shape} and {mjd.shape}")
+        if ((idx < 0) | (idx >= len(self))).any():
+            raise IndexError(f"expected row indices in [0, {len(self)}), got {idx.min()}..{idx.max()}")
+        r = np.empty((n, 3))
+        v = np.empty((n, 3))
+        kernel = _states_parallel if n >= PARALLEL_THRESHOLD else _states_serial
+        kernel(self.elements, self._p, self._q, self.m0, self._n_rad_day, self.epoch_mjd, idx.ravel(), mjd.ravel(), self.mu, r, v)
+        return r, v
+
+
+@njit(cache=True)
+def _state_row(el, p, q, m0, nday, epoch, idx, mjd, k, mu, r, v):
+    j = idx[0] if idx.shape[0] == 1 else idx[k]
+    t = mjd[0] if mjd.shape[0] == 1 else mjd[k]
+    ma = m0[j] + nday[j] * (t - epoch[j])
+    state_from_basis(el[j, 0], el[j, 1], p[j], q[j], ma, mu, r[k], v[k])
+
+
+@njit(cache=True)
+def _states_serial(el, p, q, m0, nday, epoch, idx, mjd, mu, r, v):
+    for k in range(r.shape[0]):
+        _state_row(el, p, q, m0, nday, epoch, idx, mjd, k, mu, r, v)
+
+
+@njit(cache=True, parallel=True)
+def _states_parallel(el, p, q, m0, nday, epoch, idx, mjd, mu, r, v):
+    for k in prange(r.shape[0]):
+        _state_row(el, p, q, m0, nday, epoch, idx, mjd, k, mu, r, v)
 
 
 def _parse_float(text, path, lineno, fieldname):

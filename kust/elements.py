@@ -15,22 +15,56 @@ _TWO_PI = 2.0 * math.pi
 
 
 @njit(cache=True)
-def solve_kepler_elliptic(m, e):
-    """Eccentric anomaly E with E - e sin E = m (radians), Newton from a third-order start."""
+def _kepler_elliptic_sc(m, e):
+    """(E, sin E, cos E) with E - e sin E = m; Halley iterations, the last sin/cos updated by Taylor."""
     m = m % _TWO_PI
     if m > math.pi:
         m -= _TWO_PI
     ea = m + e * math.sin(m) if e < 0.8 else (math.pi if m >= 0.0 else -math.pi)
+    se, ce = math.sin(ea), math.cos(ea)
     for _ in range(50):
-        f = ea - e * math.sin(ea) - m
-        fp = 1.0 - e * math.cos(ea)
-        fpp = e * math.sin(ea)
+        f = ea - e * se - m
+        fp = 1.0 - e * ce
         d = -f / fp
-        d = -f / (fp + 0.5 * d * fpp)  # Halley correction
+        d = -f / (fp + 0.5 * d * e * se)  # Halley: the error after this step is O(d^3)
         ea += d
-        if abs(d) < 1e-15 * max(1.0, abs(ea)):
+        if abs(d) < 1e-6:
+            d2 = 0.5 * d * d
+            se, ce = se + ce * d - se * d2, ce - se * d - ce * d2
             break
-    return ea
+        se, ce = math.sin(ea), math.cos(ea)
+    return ea, se, ce
+
+
+@njit(cache=True)
+def solve_kepler_elliptic(m, e):
+    """Eccentric anomaly E (radians, in (-pi, pi]) with E - e sin E = m."""
+    return _kepler_elliptic_sc(m, e)[0]
+
+
+def perifocal_basis(inc, lan, argp):
+    """Unit vectors P (to periapsis) and Q (90 deg ahead in the orbit plane), arrays (n, 3)."""
+    cO, sO = np.cos(lan), np.sin(lan)
+    cw, sw = np.cos(argp), np.sin(argp)
+    ci, si = np.cos(inc), np.sin(inc)
+    p = np.stack([cO * cw - sO * sw * ci, sO * cw + cO * sw * ci, sw * si], axis=-1)
+    q = np.stack([-cO * sw - sO * cw * ci, -sO * sw + cO * cw * ci, cw * si], axis=-1)
+    return p, q
+
+
+@njit(cache=True)
+def state_from_basis(a, e, p, q, ma, mu, out_r, out_v):
+    """State of an elliptic orbit from its perifocal basis P, Q (3,) and mean anomaly (rad)."""
+    _, se, ce = _kepler_elliptic_sc(ma, e)
+    b = a * math.sqrt(1.0 - e * e)
+    xp = a * (ce - e)
+    yp = b * se
+    k = math.sqrt(mu / a) / (a * (1.0 - e * ce))
+    vxp = -a * k * se
+    vyp = b * k * ce
+    for j in range(3):
+        out_r[j] = p[j] * xp + q[j] * yp
+        out_v[j] = p[j] * vxp + q[j] * vyp
 
 
 @njit(cache=True)
@@ -74,7 +108,7 @@ def _elements_to_state_parallel(el, ma, mu, r, v):
         _elements_to_state_one(el[k, 0], el[k, 1], el[k, 2], el[k, 3], el[k, 4], ma[k], mu, r[k], v[k])
 
 
-PARALLEL_THRESHOLD = 20000
+PARALLEL_THRESHOLD = 1024
 """Batches at least this large use all cores (numba prange); smaller ones stay serial."""
 
 
