@@ -1,0 +1,102 @@
+"""`kust tmin ...`: the second seed's minimum-thrust problems (EML1 elements, the lunar example, a leg)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from ..errors import InputError
+
+
+def register(parser):
+    """Minimum-thrust problems of the second seed (Earth-Moon transfers; heliocentric leg feasibility)."""
+    sub = parser.add_subparsers(dest="tmin_command", metavar="{eml1,lunar,leg}")
+
+    p = sub.add_parser("eml1", help="geocentric and selenocentric osculating elements of EML1 at an epoch")
+    p.add_argument("--utc", default="2021-09-18T12:00:00", help="epoch, ISO UTC (default: the seed's 2021-09-18T12:00:00)")
+    p.add_argument("--time-scale", default="tdb", choices=("tdb", "tt", "paper"),
+                   help="time argument of the ephemeris: tdb (default), tt, or paper = UTC + 32.184 s (the seed's apparent one)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_eml1)
+
+    p = sub.add_parser("lunar", help="the seed's Earth -> EML1 -> lunar orbit minimum-thrust example")
+    p.add_argument("--thrust", type=float, default=0.2, help="required thrust T*, N (default 0.2)")
+    p.add_argument("--target", default="circular", choices=("circular", "elliptic"), help="lunar target orbit")
+    p.add_argument("--time-scale", default="tdb", choices=("tdb", "tt", "paper"), help="time argument of the EML1 epoch")
+    p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_lunar)
+
+    p = sub.add_parser("leg", help="minimum thrust of an unperturbed heliocentric leg between fixed states and epochs")
+    p.add_argument("--r0", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="initial position, km")
+    p.add_argument("--v0", type=float, nargs=3, required=True, metavar=("VX", "VY", "VZ"), help="initial velocity, km/s")
+    p.add_argument("--rf", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="final position, km")
+    p.add_argument("--vf", type=float, nargs=3, required=True, metavar=("VX", "VY", "VZ"), help="final velocity, km/s")
+    p.add_argument("--mjd0", type=float, required=True, help="departure epoch, MJD")
+    p.add_argument("--mjdf", type=float, required=True, help="arrival epoch, MJD")
+    p.add_argument("--revs", type=int, default=None, help="whole revolutions to add to the angle (default: try 0..2)")
+    p.add_argument("--m0", type=float, default=None, help="initial mass, kg (default: GTOC4 1500)")
+    p.add_argument("--isp", type=float, default=None, help="specific impulse, s (default: GTOC4 3000)")
+    p.add_argument("--tmax", type=float, default=None, help="available thrust, N, for the feasibility verdict (default: GTOC4 0.135)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_leg)
+
+
+def _eml1(args) -> int:
+    from .eml1 import eml1_state, elements_table
+
+    st = eml1_state(args.utc, scale=args.time_scale)
+    tab = elements_table(st)
+    if args.json:
+        print(json.dumps(tab))
+        return 0
+    print(f"EML1 (definition A, ICRF axes) at {args.utc} UTC; ephemeris at JD {st.jd_tdb:.8f} ({args.time_scale}); gamma1 = {st.gamma:.9f}")
+    print(f"{'':22s}{'geocentric':>14s}{'selenocentric':>16s}")
+    rows = (("semi-major axis, km", "a_km", "{:.2f}"), ("eccentricity", "e", "{:.6f}"), ("inclination, deg", "i_deg", "{:.3f}"),
+            ("RAAN, deg", "raan_deg", "{:.3f}"), ("arg. of perigee, deg", "argp_deg", "{:.3f}"), ("true anomaly, deg", "nu_deg", "{:.3f}"))
+    for label, key, fmt in rows:
+        print(f"{label:22s}{fmt.format(tab['geocentric'][key]):>14s}{fmt.format(tab['selenocentric'][key]):>16s}")
+    return 0
+
+
+def _lunar(args) -> int:
+    from .lunar import LunarProblem, solve_lunar
+
+    if not (math.isfinite(args.thrust) and args.thrust > 0):
+        raise InputError(f"thrust: expected a positive number of newtons, got {args.thrust}")
+    prob = LunarProblem(thrust_n=args.thrust, target=args.target, time_scale=args.time_scale)
+    res = solve_lunar(prob)
+    if args.history:
+        with open(args.history, "w") as fh:
+            json.dump(res.history_dict(), fh)
+    out = res.summary()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"T* = {out['thrust_N']} N to the {args.target} lunar orbit: {'converged' if out['converged'] else 'NOT converged'} ({res.message})")
+        print(f"  duration            {out['duration_days']:.3f} d")
+        print(f"  final mass          {out['final_mass_kg']:.3f} kg")
+        print(f"  geocentric range    {out['revs_geocentric']:.5f} rev")
+        print(f"  selenocentric range {out['revs_selenocentric']:.5f} rev")
+        print(f"  departure nu        {out['nu0_deg']:.3f} deg, arrival nu {out['nuf_deg']:.3f} deg")
+    return 0 if out["converged"] else 1
+
+
+def _leg(args) -> int:
+    from .leg import solve_helio_leg
+
+    res = solve_helio_leg(args.r0, args.v0, args.rf, args.vf, args.mjd0, args.mjdf, revs=args.revs,
+                          m0=args.m0, isp=args.isp, tmax=args.tmax)
+    out = res.summary()
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for c in out["candidates"]:
+            state = f"{c['thrust_N']:.6f} N" if c["converged"] else f"not converged ({c['message']})"
+            print(f"  revs {c['revs']}: Tmin {state}")
+        if out["converged"]:
+            verdict = "feasible" if out["feasible"] else "infeasible"
+            print(f"Tmin = {out['thrust_N']:.6f} N ({out['revs']} revs); with Tmax = {out['tmax_N']} N the leg is {verdict}")
+        else:
+            print("no candidate converged")
+    return 0 if out["converged"] else 1
