@@ -15,7 +15,7 @@ per type). Liveliness tokens are ``kust/<run_id>/alive/<role>/<node_id>`` (:func
 This package imports neither kust nor zenoh.
 """
 
-from .core import (KEY_PREFIX, MAX_PAYLOAD, REGISTRY, Header, Message, MessageError, Sequencer, check_key,
+from .core import (KEY_PREFIX, body_of, MAX_PAYLOAD, REGISTRY, Header, Message, MessageError, Sequencer, check_key,
                    decode, encode, is_ident, key, key_for, parse_key, register, run_key, spec, type_for_key)
 from .schema import json_schema, schema_bytes
 from .types import (ALL_TYPES, Branch, LaunchCandidate, LivelinessChange, NodeStatus, Rejected, RunConfig,
@@ -37,7 +37,7 @@ def alive_pattern(run_id: str) -> str:
 
 
 __all__ = ["KEY_PREFIX", "MAX_PAYLOAD", "REGISTRY", "ALL_TYPES", "Header", "Message", "MessageError", "Sequencer",
-           "check_key", "decode", "encode", "is_ident", "key", "key_for", "parse_key", "register", "run_key", "spec",
+           "body_of", "check_key", "decode", "encode", "is_ident", "key", "key_for", "parse_key", "register", "run_key", "spec",
            "type_for_key", "json_schema", "schema_bytes", "alive_key", "alive_pattern",
            "Branch", "LaunchCandidate", "LivelinessChange", "NodeStatus", "Rejected", "RunConfig", "RunFinished",
            "ShootingResult", "ShootingStep", "StageSummary", "Task", "TaskFailure", "TaskResult", "WorkReply", "WorkRequest"]

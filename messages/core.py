@@ -273,14 +273,157 @@ def _type_name(cls) -> str:
     return getattr(cls, "TYPE", cls.__name__)
 
 
+class _Fallback(Exception):
+    """Raised by a fast checker: take the precise (slow) path, which coerces or names the error."""
+
+
+def _fast_json(value, depth=0):
+    t = type(value)
+    if t is str or t is float or t is bool or value is None or t is bytes:
+        return
+    if t is int:
+        if not _INT_MIN <= value <= _INT_MAX:
+            raise _Fallback
+        return
+    if depth > _MAX_DEPTH:
+        raise _Fallback
+    if t is list:
+        for v in value:
+            _fast_json(v, depth + 1)
+        return
+    if t is dict:
+        for k, v in value.items():
+            if type(k) is not str:
+                raise _Fallback
+            _fast_json(v, depth + 1)
+        return
+    raise _Fallback
+
+
+def _fast_checker(kind: _Kind, meta: dict):
+    """A quick checker for the common case (returns the value unchanged or raises _Fallback), or None."""
+    tag = kind.tag
+    ge, gt, le, lt = meta.get("ge"), meta.get("gt"), meta.get("le"), meta.get("lt")
+    bounded = any(b is not None for b in (ge, gt, le, lt))
+    length, max_length = meta.get("length"), meta.get("max_length")
+    if meta.get("choices") or (length is not None and tag != "list") or (max_length is not None and tag != "list"):
+        return None
+    if tag == "str":
+        if meta.get("ident"):
+            def check(v):
+                if type(v) is not str or not v or not _ID_FORBIDDEN.isdisjoint(v):
+                    raise _Fallback
+                return v
+        else:
+            def check(v):
+                if type(v) is not str:
+                    raise _Fallback
+                return v
+        return check
+    if tag == "bool":
+        def check(v):
+            if type(v) is not bool:
+                raise _Fallback
+            return v
+        return check
+    if tag in ("int", "float"):
+        want = int if tag == "int" else float
+        finite = tag == "float" and meta.get("finite", True)
+        lo = ge if ge is not None else gt
+        strict_lo = ge is None and gt is not None
+        hi = le if le is not None else lt
+        strict_hi = le is None and lt is not None
+
+        def check(v):
+            if type(v) is not want:
+                raise _Fallback
+            if want is int and not _INT_MIN <= v <= _INT_MAX:
+                raise _Fallback
+            if finite and not math.isfinite(v):
+                raise _Fallback
+            if bounded and v == v:
+                if lo is not None and (v <= lo if strict_lo else v < lo):
+                    raise _Fallback
+                if hi is not None and (v >= hi if strict_hi else v > hi):
+                    raise _Fallback
+            return v
+        return check
+    if tag == "dict":
+        if kind.item is not None or meta.get("json_only"):
+            return None
+
+        def check(v):
+            if type(v) is not dict:
+                raise _Fallback
+            _fast_json(v)
+            return v
+        return check
+    if tag == "list":
+        item = _fast_checker(kind.item, {k: meta.get(k) for k in ("ge", "gt", "le", "lt", "finite", "ident")})
+        if item is None:
+            return None
+
+        def check(v):
+            if type(v) is list:
+                v = tuple(v)
+            elif type(v) is not tuple:
+                raise _Fallback
+            if (length is not None and len(v) != length) or (max_length is not None and len(v) > max_length):
+                raise _Fallback
+            for x in v:
+                item(x)
+            return v
+        return check
+    if tag == "literal":
+        values = kind.values
+
+        def check(v):
+            if type(v) is not str or v not in values:
+                raise _Fallback
+            return v
+        return check if all(type(x) is str for x in values) else None
+    if tag == "message":
+        cls = kind.cls
+
+        def check(v):
+            if type(v) is dict:
+                try:
+                    return _from_map(cls, v)
+                except MessageError:
+                    raise _Fallback from None
+            if type(v) is not cls:
+                raise _Fallback
+            return v
+        return check
+    return None
+
+
+def _checkers_of(cls) -> tuple:
+    cached = cls.__dict__.get("_kust_checkers")
+    if cached is not None:
+        return cached
+    tname = _type_name(cls)
+    out = tuple((f.name, _fast_checker(f.kind, f.meta), f) for f in _fields_of(cls))
+    setattr(cls, "_kust_checkers", out)
+    return out
+
+
 def _validate(obj) -> None:
     cls = type(obj)
-    tname = _type_name(cls)
-    for f in _fields_of(cls):
-        value = getattr(obj, f.name)
-        checked = _check_value(tname, f.name, f.kind, value, f.meta)
+    values = obj.__dict__
+    for name, fast, f in _checkers_of(cls):
+        value = values[name]
+        if fast is not None:
+            try:
+                checked = fast(value)
+                if checked is not value:
+                    object.__setattr__(obj, name, checked)
+                continue
+            except _Fallback:
+                pass
+        checked = _check_value(_type_name(cls), name, f.kind, value, f.meta)
         if checked is not value:
-            object.__setattr__(obj, f.name, checked)
+            object.__setattr__(obj, name, checked)
     obj._check()
 
 
@@ -331,9 +474,12 @@ class Message(_Validated):
         """The message id, ``"<sender>:<seq>"``."""
         return self.header.id
 
-    def body(self) -> dict:
-        """The fields other than the header, as a plain map (lists as lists, nested messages as maps)."""
-        return {f.name: _to_wire(getattr(self, f.name)) for f in _fields_of(type(self)) if f.name != "header"}
+    def fields_map(self) -> dict:
+        """The fields other than the header, as a plain map (lists as lists, nested messages as maps).
+
+        E.g. the LaunchCandidate maps inside a stage-one TaskResult's data. Inverse: :meth:`from_body`.
+        """
+        return body_of(self)
 
     @classmethod
     def from_body(cls, header: Header, body: dict):
@@ -347,6 +493,11 @@ class Message(_Validated):
         """The JSON Schema (draft 2020-12) of this type's msgpack map."""
         from .schema import json_schema
         return json_schema(cls)
+
+
+def body_of(msg: Message) -> dict:
+    """The fields of a message other than the header, as a plain map (see Message.fields_map)."""
+    return {f.name: _to_wire(getattr(msg, f.name)) for f in _fields_of(type(msg)) if f.name != "header"}
 
 
 def _to_wire(value):
@@ -403,6 +554,10 @@ def register(cls):
     fields = _fields_of(cls)
     if fields[0].name != "header" or fields[0].kind.cls is not Header:
         raise TypeError(f"{cls.__name__}: the first field must be header: Header")
+    reserved = {name for name in dir(Message) if not name.startswith("__")} | {"_type"}
+    clash = [f.name for f in fields[1:] if f.name in reserved]
+    if clash:
+        raise TypeError(f"{cls.__name__}: field name(s) {clash} clash with Message attributes")
     if cls.TOPIC is not None:
         regex, names = _compile_topic(cls.TOPIC)
         known = {f.name for f in fields}
@@ -512,23 +667,26 @@ def decode(payload, expected: type | None = None, max_size: int | None = None) -
         payload = bytes(payload)
     if not isinstance(payload, bytes):
         raise MessageError(_type_name(expected) if expected is not None else "?", "", f"expected payload bytes, got {_kind(payload)}")
-    want = _type_name(expected) if expected is not None else _peek_type(payload)
+
+    def want() -> str:
+        return _type_name(expected) if expected is not None else _peek_type(payload)
+
     if len(payload) > limit:
-        raise MessageError(want, "", f"expected a payload of at most {limit} bytes, got {len(payload)}")
+        raise MessageError(want(), "", f"expected a payload of at most {limit} bytes, got {len(payload)}")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except msgpack.ExtraData:
-        raise MessageError(want, "", "expected one msgpack object, got trailing bytes") from None
+        raise MessageError(want(), "", "expected one msgpack object, got trailing bytes") from None
     except Exception as exc:  # truncated, invalid UTF-8, invalid msgpack: msgpack raises several kinds
-        raise MessageError(want, "", f"expected valid msgpack, got an undecodable payload ({type(exc).__name__}: {exc})") from None
-    if not isinstance(data, dict):
-        raise MessageError(want, "", f"expected a msgpack map, got {_kind(data)}")
+        raise MessageError(want(), "", f"expected valid msgpack, got an undecodable payload ({type(exc).__name__}: {exc})") from None
+    if type(data) is not dict:
+        raise MessageError(want(), "", f"expected a msgpack map, got {_kind(data)}")
     tname = data.get("_type")
     cls = REGISTRY.get(tname) if isinstance(tname, str) else None
     if cls is None:
-        raise MessageError(want, "_type", f"expected a known type name (one of {sorted(REGISTRY)}), got {_short(tname)}")
+        raise MessageError(want(), "_type", f"expected a known type name (one of {sorted(REGISTRY)}), got {_short(tname)}")
     if expected is not None and cls is not expected:
-        raise MessageError(want, "_type", f"expected {want!r}, got {tname!r}")
+        raise MessageError(want(), "_type", f"expected {want()!r}, got {tname!r}")
     return _from_map(cls, data)
 
 
