@@ -1,0 +1,83 @@
+"""`kust tour ...`: impulsive tours."""
+
+from __future__ import annotations
+
+import json
+import sys
+from importlib import resources
+from pathlib import Path
+
+from ..errors import InputError
+
+
+def example_tours() -> dict:
+    """Names and paths of the example tours shipped with kust."""
+    folder = resources.files("kust") / "data" / "tours"
+    return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".json")}
+
+
+def register(parser):
+    """Impulsive GTOC4 tours (file format kust.tour/1)."""
+    sub = parser.add_subparsers(dest="tour_command", metavar="SUBCOMMAND")
+    ev = sub.add_parser("evaluate", help="evaluate a tour impulsively and check every GTOC4 rule",
+                        description="Evaluate a tour: Lambert arcs (lowest total dv over revolution counts), dv per event, "
+                                    "mass by the rocket equation, totals, and every GTOC4 rule broken. Exit code 1 if any rule is broken.")
+    src = ev.add_mutually_exclusive_group(required=True)
+    src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
+    src.add_argument("--example", nargs="?", const="example", metavar="NAME", help="a shipped example tour (default 'example')")
+    ev.add_argument("--out", metavar="FILE.json", help="write the evaluated tour (with dv, mass, arcs, totals)")
+    ev.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
+    ev.add_argument("--json", action="store_true", help="print the evaluated tour as JSON")
+    ev.set_defaults(func=_evaluate)
+
+
+def _load(args):
+    from .model import read_tour
+
+    if args.example is not None:
+        tours = example_tours()
+        if args.example not in tours:
+            raise InputError(f"--example: expected one of {sorted(tours)}, got {args.example!r}")
+        return read_tour(tours[args.example])
+    return read_tour(args.tour)
+
+
+def format_evaluation(res) -> str:
+    t = res.tour
+    lines = [f"tour {t.source}: K = {res.K} ({res.flybys} flybys + {res.K - res.flybys} rendezvous), "
+             f"duration {res.duration_days:.3f} d, arcs up to {res.max_revs} revolutions"]
+    if res.launch_vinf_kms is not None:
+        vin = sum(x * x for x in res.launch_vinf_kms) ** 0.5
+        lines.append(f"  launch  {'EARTH':<12} MJD {t.launch_mjd:10.4f}  |v_inf| {vin:7.4f} km/s  dv_E {res.launch_dv_kms:7.4f} km/s  mass {res.launch_mass_kg:9.3f} kg")
+    for k, ev in enumerate(res.events, start=1):
+        arc = f"{ev.arc.revs} rev {ev.arc.branch:<10}" if ev.arc else "no arc".ljust(16)
+        lines.append(f"  {k:>3} {ev.kind:<10} {ev.body:<12} MJD {ev.mjd:10.4f}  arc {arc}  dv {ev.dv_kms:7.4f} km/s  mass {ev.mass_kg:9.3f} kg")
+    lines.append(f"  total dv {res.total_dv_kms:.4f} km/s, final mass {res.final_mass_kg:.3f} kg")
+    for w in res.warnings:
+        lines.append(f"  warning: {w}")
+    if res.violations:
+        lines.append(f"  rules broken ({len(res.violations)}):")
+        lines += [f"    {v.rule}: {v.message}" for v in res.violations]
+    else:
+        lines.append("  every GTOC4 rule checked here passes")
+    return "\n".join(lines)
+
+
+def _evaluate(args) -> int:
+    from .evaluate import evaluate_tour
+
+    if args.max_revs < 0:
+        raise InputError(f"--max-revs: expected an integer >= 0, got {args.max_revs}")
+    tour = _load(args)
+    res = evaluate_tour(tour, max_revs=args.max_revs)
+    doc = res.to_dict()
+    if args.out:
+        Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
+    if args.json:
+        json.dump(doc, sys.stdout, indent=2)
+        print()
+    else:
+        print(format_evaluation(res))
+        if args.out:
+            print(f"  written to {args.out}")
+    return 1 if res.violations else 0
