@@ -8,8 +8,16 @@ Network defaults are safe for tests: peer mode, multicast scouting off.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata as _md
 import json
+import logging
 import os
+import platform
+import queue
+import signal
+import sys
+import threading
+import time
 import tomllib
 import uuid
 from dataclasses import dataclass, field, fields, replace
@@ -117,8 +125,8 @@ def zenoh_config(cfg: NodeConfig) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(cfg.multicast_scouting)))
     if cfg.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    if cfg.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    # Always explicit: zenoh's own default would listen on every interface (tcp/[::]:0 or :7447).
+    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     return conf
 
 
@@ -129,3 +137,294 @@ def open_session(cfg: NodeConfig) -> zenoh.Session:
 
 def with_overrides(cfg: NodeConfig, **changes) -> NodeConfig:
     return replace(cfg, **changes)
+
+
+# ------------------------------------------------------------------------------------------------ logging
+class _NodeIdFilter(logging.Filter):
+    def __init__(self, node_id: str):
+        super().__init__()
+        self.node_id = node_id
+
+    def filter(self, record):
+        record.node_id = self.node_id
+        return True
+
+
+def setup_logging(cfg: NodeConfig, stream=None) -> logging.Logger:
+    """Log to stderr, every line tagged with the node id: ``time level [node-id] logger: message``."""
+    handler = logging.StreamHandler(stream or sys.stderr)
+    handler.addFilter(_NodeIdFilter(cfg.node_id))
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s [%(node_id)s] %(name)s: %(message)s"))
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    root.addHandler(handler)
+    root.setLevel(cfg.log_level.upper())
+    return logging.getLogger(f"kust.{cfg.role}")
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (the role's loop then shuts down cleanly)."""
+
+    def _handler(signum, _frame):
+        logging.getLogger("kust.node").info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+
+
+def versions() -> dict:
+    """Versions of the packages that decide a run's numbers and transport (recorded in RunConfig)."""
+    out = {"python": platform.python_version()}
+    for dist in ("kust", "eclipse-zenoh", "numpy", "numba", "scipy", "msgpack", "mcap"):
+        try:
+            out[dist] = _md.version(dist)
+        except _md.PackageNotFoundError:
+            pass
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ the inbox
+class Inbox:
+    """The receive loop's single channel: zenoh callbacks only enqueue ``(tag, object)`` (no decoding,
+    no zenoh calls, no locks held); the role's own loop takes items with ``get(timeout)`` and does the
+    work. Bounded like zenoh's FifoChannel: a full inbox blocks the sender (back-pressure, nothing lost).
+    """
+
+    def __init__(self, maxsize: int = 65536):
+        self._q: queue.Queue = queue.Queue(maxsize)
+
+    def callback(self, tag: str):
+        put = self._q.put
+        return lambda obj: put((tag, obj))
+
+    def get(self, timeout: float | None = None):
+        """The next ``(tag, object)``, or None when nothing arrived within ``timeout`` seconds."""
+        try:
+            return self._q.get(timeout=None if timeout is None else max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+    def put(self, tag: str, obj) -> None:
+        self._q.put((tag, obj))
+
+    def __len__(self):
+        return self._q.qsize()
+
+
+# ------------------------------------------------------------------------------------------------ the node
+def wait_until(predicate, timeout: float, stop: threading.Event | None = None, poll_s: float = 0.002) -> bool:
+    """Wait (bounded) for ``predicate()`` to become true; False on timeout or when ``stop`` is set."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+            return False
+        time.sleep(poll_s)
+
+
+class Node:
+    """What every kust role shares: the session, a sequencer for headers, publishers with BLOCK
+    congestion control (one per key, created on first use), the liveliness token, NodeStatus heartbeats
+    and the handling of rejected payloads. Use as a context manager; leaving it publishes a last
+    'stopped' status, undeclares the token and closes the session.
+    """
+
+    def __init__(self, cfg: NodeConfig, stop: threading.Event | None = None, session=None):
+        import messages  # the transport layer's own import; kust/ never does this
+
+        self.M = messages
+        self.cfg = cfg
+        self.stop = stop or threading.Event()
+        self.log = logging.getLogger(f"kust.{cfg.role}")
+        self.seq = messages.Sequencer(cfg.run_id, cfg.node_id)
+        self.session = session if session is not None else open_session(cfg)
+        self.inbox = Inbox()
+        self.started = time.monotonic()
+        self.state = "starting"
+        self.current_task = ""
+        self.tasks_done = 0
+        self.n_rejected = 0
+        self._pubs: dict = {}
+        self._plock = threading.Lock()
+        self._decls: list = []
+        self._token = None
+        self._hb_stop = threading.Event()
+        self._hb_thread = None
+        self._closed = False
+
+    # keys ---------------------------------------------------------------------------------------------
+    def key(self, cls, **detail) -> str:
+        return self.M.key(cls, self.cfg.run_id, **detail)
+
+    def run_key(self, suffix: str) -> str:
+        return f"kust/{self.cfg.run_id}/{suffix}"
+
+    # publishing ---------------------------------------------------------------------------------------
+    def publisher(self, key: str):
+        with self._plock:
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                self._pubs[key] = pub
+            return pub
+
+    def wait_matching(self, key: str, timeout: float = 5.0) -> bool:
+        """Wait (bounded) until someone subscribes to ``key``; True when matched."""
+        pub = self.publisher(key)
+        return wait_until(lambda: pub.matching_status.matching, timeout, self.stop)
+
+    def make(self, cls, parent_id: str = "", **fields_):
+        return cls(header=self.seq.header(parent_id), **fields_)
+
+    def publish(self, msg) -> str:
+        """Encode and publish a message on its own key (BLOCK); returns the key."""
+        key = self.M.key_for(msg)
+        self.publisher(key).put(self.M.encode(msg))
+        return key
+
+    def send(self, cls, parent_id: str = "", **fields_):
+        msg = self.make(cls, parent_id, **fields_)
+        self.publish(msg)
+        return msg
+
+    # receiving ----------------------------------------------------------------------------------------
+    def subscribe(self, key_expr: str, tag: str):
+        sub = self.session.declare_subscriber(key_expr, self.inbox.callback(tag))
+        self._decls.append(sub)
+        return sub
+
+    def subscribe_liveliness(self, key_expr: str, tag: str, history: bool = True):
+        sub = self.session.liveliness().declare_subscriber(key_expr, self.inbox.callback(tag), history=history)
+        self._decls.append(sub)
+        return sub
+
+    def queryable(self, key_expr: str, tag: str):
+        q = self.session.declare_queryable(key_expr, self.inbox.callback(tag))
+        self._decls.append(q)
+        return q
+
+    def decode_sample(self, sample, expected=None):
+        """Decode a sample's payload and check that it belongs on its key; a bad payload is rejected
+        (logged and published as Rejected) and None is returned."""
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        return self.decode_payload(key, payload, expected)
+
+    def decode_payload(self, key: str, payload: bytes, expected=None):
+        try:
+            msg = self.M.decode(payload, expected)
+            if msg.TOPIC is not None:
+                self.M.check_key(key, msg)
+            elif msg.header.run_id != self.cfg.run_id:
+                raise self.M.MessageError(msg.TYPE, "header.run_id", f"expected {self.cfg.run_id!r}, got {msg.header.run_id!r}")
+            return msg
+        except self.M.MessageError as exc:
+            self.reject(key, payload, str(exc))
+            return None
+
+    def reject(self, key: str, payload: bytes, error: str) -> None:
+        """Log a rejected payload and publish it as a Rejected message (never raises)."""
+        self.n_rejected += 1
+        self.log.warning("rejected %d bytes on %s: %s", len(payload), key, error)
+        try:
+            self.send(self.M.Rejected, node_id=self.cfg.node_id, key=key, error=error[:2000],
+                      payload_size=len(payload), payload_head=bytes(payload[:256]))
+        except Exception as exc:  # a Rejected that cannot be sent must not take the node down
+            self.log.error("could not publish Rejected: %s", exc)
+
+    # liveliness and status ----------------------------------------------------------------------------
+    def declare_alive(self):
+        """Declare this node's liveliness token kust/<run>/alive/<role>/<node_id>."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.M.alive_key(self.cfg.run_id, self.cfg.role, self.cfg.node_id))
+        return self._token
+
+    def set_state(self, state: str, current_task: str = "") -> None:
+        changed = state != self.state or current_task != self.current_task
+        self.state, self.current_task = state, current_task
+        if changed and self._hb_thread is not None:
+            self.heartbeat()
+
+    def heartbeat(self) -> None:
+        try:
+            self.send(self.M.NodeStatus, node_id=self.cfg.node_id, role=self.cfg.role, state=self.state,
+                      current_task=self.current_task, tasks_done=self.tasks_done,
+                      uptime_s=max(0.0, time.monotonic() - self.started))
+        except Exception as exc:
+            self.log.error("heartbeat failed: %s", exc)
+
+    def start_heartbeats(self, interval_s: float | None = None) -> None:
+        """Publish NodeStatus every ``interval_s`` (option ``heartbeat_s``, default 1 s) from a thread."""
+        if self._hb_thread is not None:
+            return
+        interval = float(interval_s if interval_s is not None else self.cfg.options.get("heartbeat_s", 1.0))
+
+        def loop():
+            while not self._hb_stop.wait(interval):
+                self.heartbeat()
+
+        self._hb_thread = threading.Thread(target=loop, name="heartbeat", daemon=True)
+        self._hb_thread.start()
+        self.heartbeat()
+
+    # shutdown -----------------------------------------------------------------------------------------
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(timeout=5)
+            self.state, self.current_task = "stopped", ""
+            self.heartbeat()
+        try:
+            if self._token is not None:
+                self._token.undeclare()
+            for d in self._decls:
+                d.undeclare()
+            for p in self._pubs.values():
+                p.undeclare()
+        except Exception as exc:
+            self.log.debug("undeclare: %s", exc)
+        self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+# ------------------------------------------------------------------------------------------------ roles
+ROLES = {
+    "coordinator": "nodes.coordinator",
+    "screener": "nodes.screener",
+    "recorder": "nodes.recorder",
+}
+"""Role name -> module with ``run(cfg, stop) -> int``."""
+
+
+def run_node(cfg: NodeConfig, stop: threading.Event | None = None) -> int:
+    """Start one node in this process: logging, signals, then the role's ``run``. Returns its exit code;
+    an exception escaping the role is logged and gives 1."""
+    import importlib
+
+    if cfg.role not in ROLES:
+        raise ValueError(f"role: expected one of {sorted(ROLES)}, got {cfg.role!r}")
+    log = setup_logging(cfg)
+    stop = stop or threading.Event()
+    install_signal_handlers(stop)
+    module = importlib.import_module(ROLES[cfg.role])
+    log.info("starting %s for run %s (mode %s, connect %s, listen %s)", cfg.role, cfg.run_id, cfg.mode,
+             list(cfg.connect), list(cfg.listen))
+    try:
+        rc = module.run(cfg, stop)
+    except Exception:
+        log.exception("%s crashed", cfg.role)
+        return 1
+    log.info("%s stopped (exit %s)", cfg.role, rc)
+    return int(rc or 0)

@@ -1,0 +1,342 @@
+"""Start a local kust swarm as processes, watch it, stop it cleanly.
+
+>>> with LocalSwarm("r1", workers={"screener": 2}, recorder_out="run.mcap",
+...                 coordinator_options={"stage1": {"max_bodies": 20}}) as swarm:   # doctest: +SKIP
+...     finished = swarm.wait_finished(timeout=300)
+
+Topology: the coordinator is a zenoh router listening on ``tcp/127.0.0.1:<free port>``; the recorder,
+the workers and this launcher's own observer session are clients connecting to it, so every message
+passes through one process that routes it to every subscriber (nothing else listens on any socket).
+Multicast scouting is off everywhere. Each child runs ``python -m kust node ROLE ...`` in its own
+process group (its own session); its stdout/stderr lines are streamed with a ``[node-id]`` prefix.
+Readiness is the child's liveliness token (``kust/<run>/alive/<role>/<node_id>``), never a sleep.
+``stop()`` lets the run end in order (workers, coordinator, then the recorder so it records everything),
+sends SIGTERM to whatever is still running, SIGKILL after ``grace_s``, and reports every child that died
+on its own with a non-zero status.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+import messages as M
+
+
+class SwarmError(RuntimeError):
+    """The swarm could not start, or a child died; the message carries the child's last log lines."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _zconf(mode: str, connect=(), listen=()) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return c
+
+
+@dataclass
+class Child:
+    role: str
+    node_id: str
+    argv: list
+    proc: subprocess.Popen
+    lines: collections.deque = field(default_factory=lambda: collections.deque(maxlen=400))
+    reader: threading.Thread | None = None
+    signalled: bool = False
+    """True once the launcher itself sent a signal (so its death is not reported as a crash)."""
+
+    @property
+    def returncode(self):
+        return self.proc.poll()
+
+    def tail(self, n: int = 30) -> str:
+        return "\n".join(list(self.lines)[-n:])
+
+
+class LocalSwarm:
+    """A coordinator, a recorder (when ``recorder_out`` is given) and ``workers`` (role -> count) as
+    subprocesses of this one. ``coordinator_options``/``worker_options``/``recorder_options`` become
+    ``--set key=<json>`` flags. ``log_stream``: where child log lines go (None: kept in memory only).
+    ``env``: extra environment for the children (workers default to NUMBA_NUM_THREADS=1, one core each).
+    """
+
+    def __init__(self, run_id: str, *, workers=None, coordinator_options=None, worker_options=None,
+                 recorder_out=None, recorder_options=None, log_stream=sys.stderr, env=None,
+                 python: str = sys.executable, grace_s: float = 10.0, ready_timeout_s: float = 120.0):
+        M.Header(run_id=run_id, seq=0, sender="launcher", send_time_ns=0)  # validates the run id
+        self.run_id = run_id
+        self.workers = dict(workers if workers is not None else {"screener": 2})
+        self.coordinator_options = dict(coordinator_options or {})
+        self.worker_options = dict(worker_options or {})
+        self.recorder_out = os.fspath(recorder_out) if recorder_out is not None else None
+        self.recorder_options = dict(recorder_options or {})
+        self.log_stream = log_stream
+        self.env = dict(env or {})
+        self.python = python
+        self.grace_s = grace_s
+        self.ready_timeout_s = ready_timeout_s
+        self.children: dict[str, Child] = {}
+        self.endpoint = ""
+        self.session = None
+        self._cv = threading.Condition()
+        self.alive: set[str] = set()
+        self.alive_history: list = []  # (node_id, True/False) in arrival order
+        self.counts: collections.Counter = collections.Counter()
+        self.finished_payload: bytes | None = None
+        self.last_status: dict[str, bytes] = {}
+        self._taps: list = []
+        self._log_lock = threading.Lock()
+        self._decls: list = []
+        self.stopped = False
+
+    # ------------------------------------------------------------------ children
+    def _spawn(self, role: str, node_id: str, args: list, options: dict, extra_env=None) -> Child:
+        argv = [self.python, "-m", "kust", "node", role, "--run", self.run_id, "--id", node_id,
+                "--no-multicast-scouting", *args]
+        for k, v in options.items():
+            argv += ["--set", f"{k}={json.dumps(v)}"]
+        env = {**os.environ, **self.env, **(extra_env or {})}
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                env=env, start_new_session=True, text=True, bufsize=1)
+        child = Child(role, node_id, argv, proc)
+        child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True, name=f"log-{node_id}")
+        child.reader.start()
+        self.children[node_id] = child
+        return child
+
+    def _pump(self, child: Child) -> None:
+        for line in child.proc.stdout:
+            line = line.rstrip("\n")
+            child.lines.append(line)
+            if self.log_stream is not None:
+                with self._log_lock:
+                    try:
+                        self.log_stream.write(f"[{child.node_id}] {line}\n")
+                        self.log_stream.flush()
+                    except ValueError:  # stream closed
+                        pass
+        child.proc.stdout.close()
+
+    def _check_children(self) -> None:
+        for c in self.children.values():
+            rc = c.returncode
+            if rc is not None and not c.signalled and rc != 0:
+                raise SwarmError(f"{c.node_id} ({c.role}) exited with status {rc} while starting:\n{c.tail()}")
+
+    # ------------------------------------------------------------------ observation
+    def _on_alive(self, sample) -> None:
+        node_id = str(sample.key_expr).rsplit("/", 1)[-1]
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._cv:
+            (self.alive.add if up else self.alive.discard)(node_id)
+            self.alive_history.append((node_id, up))
+            self._cv.notify_all()
+
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        topic = key.split("/", 3)[2] if key.count("/") >= 2 else key
+        with self._cv:
+            self.counts[topic] += 1
+            if topic == "finished":
+                self.finished_payload = sample.payload.to_bytes()
+            elif topic == "status":
+                self.last_status[key.rsplit("/", 1)[-1]] = sample.payload.to_bytes()
+            self._cv.notify_all()
+        for tap in self._taps:
+            tap(key, sample)
+
+    def add_tap(self, fn) -> None:
+        """Call ``fn(key, sample)`` for every message of the run (keep it light: it runs on zenoh's thread)."""
+        self._taps.append(fn)
+
+    def wait_for(self, predicate, timeout: float, what: str = "condition") -> bool:
+        """Wait (bounded) until ``predicate()`` holds, checking that no child died meanwhile."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while not predicate():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(min(left, 0.1))
+                self._check_children()
+        return True
+
+    def wait_alive(self, node_ids, timeout: float | None = None) -> None:
+        ids = [node_ids] if isinstance(node_ids, str) else list(node_ids)
+        if not self.wait_for(lambda: all(i in self.alive for i in ids), timeout or self.ready_timeout_s):
+            missing = [i for i in ids if i not in self.alive]
+            raise SwarmError(f"not alive within {timeout or self.ready_timeout_s:.0f} s: {missing}\n" +
+                             "\n".join(self.children[i].tail(10) for i in missing if i in self.children))
+
+    def _connect_observer(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout_s
+        last = None
+        while time.monotonic() < deadline:
+            self._check_children()
+            try:
+                self.session = zenoh.open(_zconf("client", connect=[self.endpoint]))
+                return
+            except zenoh.ZError as exc:  # the coordinator is not listening yet
+                last = exc
+                with self._cv:
+                    self._cv.wait(0.05)
+        raise SwarmError(f"could not connect to the coordinator at {self.endpoint}: {last}")
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def coordinator_id(self) -> str:
+        return "coordinator"
+
+    @property
+    def recorder_id(self) -> str:
+        return "recorder"
+
+    def worker_ids(self, role: str | None = None) -> list[str]:
+        return [c.node_id for c in self.children.values() if c.role not in ("coordinator", "recorder") and (role is None or c.role == role)]
+
+    def start(self) -> "LocalSwarm":
+        zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
+        for attempt in range(3):
+            self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+            co = self._spawn("coordinator", self.coordinator_id, ["--mode", "router", "--listen", self.endpoint],
+                             self.coordinator_options)
+            try:
+                self._connect_observer()
+                break
+            except SwarmError:
+                if co.returncode is None or attempt == 2:
+                    raise
+                del self.children[co.node_id]  # lost the port race: try another port
+        s = self.session
+        self._decls.append(s.liveliness().declare_subscriber(M.alive_pattern(self.run_id), self._on_alive, history=True))
+        self._decls.append(s.declare_subscriber(f"kust/{self.run_id}/**", self._on_sample))
+        self.wait_alive(self.coordinator_id)
+        client = ["--mode", "client", "--connect", self.endpoint]
+        if self.recorder_out is not None:
+            self._spawn("recorder", self.recorder_id, client, {**self.recorder_options, "out": self.recorder_out})
+            self.wait_alive(self.recorder_id)
+        ids = []
+        for role, n in self.workers.items():
+            for k in range(int(n)):
+                node_id = f"{role}-{k + 1}"
+                self._spawn(role, node_id, client, self.worker_options, {"NUMBA_NUM_THREADS": "1"})
+                ids.append(node_id)
+        self.wait_alive(ids)
+        return self
+
+    def finished(self):
+        """The run's RunFinished message once seen (decoded), else None."""
+        with self._cv:
+            payload = self.finished_payload
+        return None if payload is None else M.decode(payload, M.RunFinished)
+
+    def wait_finished(self, timeout: float):
+        """Wait (bounded) for RunFinished; returns it, or None on timeout. Raises SwarmError if the
+        coordinator died first."""
+
+        def done():
+            co = self.children[self.coordinator_id]
+            if self.finished_payload is None and co.returncode is not None:
+                raise SwarmError(f"coordinator exited with status {co.returncode} before the run finished:\n{co.tail()}")
+            return self.finished_payload is not None
+
+        if not self.wait_for(done, timeout, "RunFinished"):
+            return None
+        return self.finished()
+
+    def kill(self, node_id: str, sig=signal.SIGKILL) -> None:
+        """Send ``sig`` (default SIGKILL) to a child's process group."""
+        c = self.children[node_id]
+        c.signalled = True
+        try:
+            os.killpg(c.proc.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def wait_exit(self, node_id: str, timeout: float):
+        c = self.children[node_id]
+        try:
+            return c.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def _terminate(self, node_ids) -> None:
+        running = [self.children[i] for i in node_ids if self.children[i].returncode is None]
+        for c in running:
+            self.kill(c.node_id, signal.SIGTERM)
+        deadline = time.monotonic() + self.grace_s
+        for c in running:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.kill(c.node_id, signal.SIGKILL)
+                c.proc.wait()
+
+    def stop(self, wait_s: float = 15.0) -> list[str]:
+        """Let the run end in order (workers and coordinator leave by themselves after RunFinished),
+        SIGTERM/SIGKILL what is left; the recorder goes last. Returns the problems found: children that
+        exited non-zero without being signalled by the launcher."""
+        if self.stopped:
+            return self.problems()
+        self.stopped = True
+        workers = self.worker_ids()
+        finished = self.finished_payload is not None
+        if finished:
+            for i in [*workers, self.coordinator_id]:
+                self.wait_exit(i, wait_s)
+        self._terminate(workers)
+        self._terminate([self.coordinator_id])
+        if self.recorder_id in self.children:
+            self._terminate([self.recorder_id])
+        for d in self._decls:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        if self.session is not None:
+            self.session.close()
+        for c in self.children.values():
+            if c.reader is not None:
+                c.reader.join(timeout=5)
+        return self.problems()
+
+    def problems(self) -> list[str]:
+        out = []
+        for c in self.children.values():
+            rc = c.returncode
+            if rc not in (None, 0) and not c.signalled:
+                out.append(f"{c.node_id} ({c.role}) exited with status {rc}; last lines:\n{c.tail(15)}")
+            elif c.signalled and rc not in (None, 0, -signal.SIGTERM, -signal.SIGKILL):
+                out.append(f"{c.node_id} ({c.role}) exited with status {rc} after a signal; last lines:\n{c.tail(15)}")
+        return out
+
+    def __enter__(self):
+        try:
+            return self.start()
+        except BaseException:
+            self.stop(wait_s=0)
+            raise
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False

@@ -1,0 +1,48 @@
+"""`kust node ROLE ...` (one node) and `kust run ...` (a whole local swarm for the main job)."""
+
+from __future__ import annotations
+
+import sys
+
+from kust.errors import InputError
+
+from .runtime import ROLES, add_node_args, config_from_args, run_node
+
+
+def register_node(parser):
+    """Start one node of a kust swarm (coordinator, screener or recorder) in this process."""
+    parser.add_argument("role", choices=sorted(ROLES), help="the node's role")
+    add_node_args(parser)
+    parser.set_defaults(func=_node)
+
+
+def _node(args) -> int:
+    try:
+        cfg = config_from_args(args.role, args)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    return run_node(cfg)
+
+
+def register_run(parser):
+    """Run the main job on a local swarm: stage one of the bush (Lambert screening Earth -> every
+    asteroid), with a coordinator, N screeners and a recorder as processes on this machine. Writes
+    DIR/stage1.json and DIR/run.mcap and prints a summary."""
+    parser.add_argument("--profile", default="full", metavar="quick|full|FILE.toml",
+                        help="run profile: 'full' (default: the whole stage-one grid), 'quick' (a reduced grid), or a TOML file")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="screener processes (default: the profile's, else 2)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default kust-runs/<run id>)")
+    parser.add_argument("--record", default=None, metavar="FILE.mcap", help="where the recording goes (default DIR/run.mcap)")
+    parser.add_argument("--run", dest="run_id", default=None, help="run id (default: run-<time>-<random>)")
+    parser.add_argument("--quiet", action="store_true", help="no progress line, no node logs")
+    parser.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from launch_scripts.run_job import run_job
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers: expected >= 1, got {args.workers}")
+    return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
+                   run_id=args.run_id, quiet=args.quiet, stream=sys.stdout)

@@ -1,0 +1,122 @@
+"""The pull loop every worker role shares: ask for work, run the pure function, publish the result.
+
+``serve(cfg, stop, role, kinds)`` — ``kinds`` maps a task kind to a function ``params -> dict`` (the
+TaskResult data). The loop:
+
+1. query ``kust/<run>/work/<role>`` with a WorkRequest (bounded timeout);
+2. no reply (no coordinator for this run yet, or none at all) -> back off and ask again;
+   ``none_yet`` -> wait ``retry_after_s``; ``run_over`` or a RunFinished seen -> exit 0;
+   ``wrong_run`` -> log and exit 2;
+3. ``task`` -> run the function; publish TaskResult, or TaskFailure with the traceback when it raised.
+
+A malformed reply or task is rejected (logged, published as Rejected) and the loop goes on: a worker never
+dies on bad input. While computing, the heartbeat thread reports ``busy`` with the task id, which renews
+the lease at the coordinator.
+
+Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+
+import messages as M
+
+from .runtime import Node, NodeConfig
+
+_MATCH_TIMEOUT_S = 5.0
+
+
+def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup=None) -> int:
+    opts = cfg.options
+    query_timeout = float(opts.get("query_timeout_s", 2.0))
+    max_backoff = float(opts.get("max_backoff_s", 1.0))
+    with Node(cfg, stop) as node:
+        log = node.log
+        node.subscribe(node.key(M.RunFinished), "finished")
+        if warmup is not None:
+            t0 = time.perf_counter()
+            warmup()
+            log.info("warm-up %.2f s", time.perf_counter() - t0)
+        node.declare_alive()
+        node.set_state("idle")
+        node.start_heartbeats()
+        work_key = node.run_key(f"work/{role}")
+        result_key = node.key(M.TaskResult, worker_id=cfg.node_id)
+        failure_key = node.key(M.TaskFailure, worker_id=cfg.node_id)
+        backoff = 0.05
+        silent_since = None
+        rc = 0
+        while not stop.is_set():
+            item = node.inbox.get(0)
+            if item is not None and item[0] == "finished":
+                if node.decode_sample(item[1], M.RunFinished) is not None:
+                    log.info("run finished: leaving")
+                    break
+                continue
+            req = node.make(M.WorkRequest, worker_id=cfg.node_id, role=role)
+            reply = None
+            for r in node.session.get(work_key, payload=M.encode(req), timeout=query_timeout):
+                if r.ok is None:
+                    log.warning("error reply on %s: %s", work_key, r.err.payload.to_bytes()[:200] if r.err else "?")
+                    continue
+                msg = node.decode_payload(work_key, r.ok.payload.to_bytes(), M.WorkReply)
+                if msg is not None and reply is None:
+                    reply = msg
+            if reply is None:
+                if silent_since is None:
+                    silent_since = time.monotonic()
+                    log.info("no coordinator answers on %s yet", work_key)
+                elif time.monotonic() - silent_since > 30:
+                    log.info("still no coordinator on %s", work_key)
+                    silent_since = time.monotonic()
+                stop.wait(backoff)
+                backoff = min(max_backoff, backoff * 2)
+                continue
+            silent_since = None
+            backoff = 0.05
+            if reply.status == "none_yet":
+                stop.wait(reply.retry_after_s)
+                continue
+            if reply.status == "run_over":
+                log.info("run over: leaving")
+                break
+            if reply.status == "wrong_run":
+                log.error("coordinator says %s is the wrong run", cfg.run_id)
+                rc = 2
+                break
+            task = reply.task
+            if task.worker_id != cfg.node_id:
+                node.reject(work_key, M.encode(reply), f"WorkReply: field 'task.worker_id': expected {cfg.node_id!r}, got {task.worker_id!r}")
+                continue
+            _do_task(node, task, kinds, result_key, failure_key)
+        node.set_state("stopping")
+        return rc
+
+
+def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str) -> None:
+    node.set_state("busy", task.task_id)
+    t0 = time.perf_counter()
+    try:
+        fn = kinds.get(task.kind)
+        if fn is None:
+            raise ValueError(f"task kind: expected one of {sorted(kinds)}, got {task.kind!r}")
+        data = fn(dict(task.params))
+        msg = node.make(M.TaskResult, task.id, task_id=task.task_id, kind=task.kind, attempt=task.attempt,
+                        worker_id=node.cfg.node_id, elapsed_s=time.perf_counter() - t0, data=data)
+        payload = M.encode(msg)
+        key = result_key
+    except Exception as exc:
+        node.log.warning("task %s attempt %d raised %s: %s", task.task_id, task.attempt, type(exc).__name__, exc)
+        msg = node.make(M.TaskFailure, task.id, task_id=task.task_id, kind=task.kind, attempt=task.attempt,
+                        worker_id=node.cfg.node_id, error=f"{type(exc).__name__}: {exc}"[:2000],
+                        traceback=traceback.format_exc()[-8000:])
+        payload = M.encode(msg)
+        key = failure_key
+    if not node.wait_matching(key, _MATCH_TIMEOUT_S):
+        node.log.warning("nobody subscribes to %s; publishing anyway", key)
+    node.publisher(key).put(payload)
+    node.tasks_done += 1
+    node.set_state("idle")
