@@ -20,6 +20,7 @@ defaulted field); missing required fields, wrong types and out-of-range values a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import threading
@@ -137,6 +138,8 @@ class _Field:
     kind: _Kind
     required: bool
     meta: dict
+    default: Any = None
+    factory: Any = None
 
 
 def _fields_of(cls) -> tuple:
@@ -148,7 +151,9 @@ def _fields_of(cls) -> tuple:
     for f in dataclasses.fields(cls):
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         meta = dict(f.metadata) if f.metadata else {}
-        out.append(_Field(f.name, _kind_of(hints[f.name]), required, meta))
+        factory = None if f.default_factory is dataclasses.MISSING else f.default_factory
+        default = None if f.default is dataclasses.MISSING else f.default
+        out.append(_Field(f.name, _kind_of(hints[f.name]), required, meta, default, factory))
     out = tuple(out)
     setattr(cls, "_kust_fields", out)
     return out
@@ -519,13 +524,27 @@ def _from_map(cls, data: dict, with_type: bool = True):
         got = data.get("_type")
         if got != cls.TYPE:
             raise MessageError(tname, "_type", f"expected {cls.TYPE!r}, got {_short(got)}")
-    kwargs = {}
-    for f in _fields_of(cls):
-        if f.name in data:
-            kwargs[f.name] = data[f.name]
+    # Same checks as construction (__post_init__), without the cost of the frozen dataclass __init__.
+    values = {}
+    for name, fast, f in _checkers_of(cls):
+        if name in data:
+            value = data[name]
         elif f.required:
-            raise MessageError(tname, f.name, "required field is missing")
-    return cls(**kwargs)
+            raise MessageError(tname, name, "required field is missing")
+        else:
+            values[name] = f.factory() if f.factory is not None else f.default
+            continue
+        if fast is not None:
+            try:
+                values[name] = fast(value)
+                continue
+            except _Fallback:
+                pass
+        values[name] = _check_value(tname, name, f.kind, value, f.meta)
+    obj = object.__new__(cls)
+    obj.__dict__.update(values)
+    obj._check()
+    return obj
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -601,21 +620,29 @@ def run_key(run_id: str) -> str:
     return f"{KEY_PREFIX}/{run_id}/**"
 
 
-def parse_key(key_text: str):
-    """``(cls, run_id, detail)`` for a concrete key, or None if it is no message key."""
-    parts = str(key_text).split("/", 2)
+@functools.lru_cache(maxsize=8192)
+def _parse_key_cached(key_text: str, n_types: int):
+    parts = key_text.split("/", 2)
     if len(parts) != 3 or parts[0] != KEY_PREFIX or not is_ident(parts[1]):
         return None
     for regex, cls, _names in _TOPIC_PATTERNS:
         m = regex.match(parts[2])
         if m:
-            return cls, parts[1], m.groupdict()
+            return cls, parts[1], tuple(m.groupdict().items())
     return None
+
+
+def parse_key(key_text: str):
+    """``(cls, run_id, detail)`` for a concrete key, or None if it is no message key."""
+    parsed = _parse_key_cached(str(key_text), len(_TOPIC_PATTERNS))
+    if parsed is None:
+        return None
+    return parsed[0], parsed[1], dict(parsed[2])
 
 
 def type_for_key(key_text: str):
     """The message class whose key pattern matches this concrete key, or None."""
-    parsed = parse_key(key_text)
+    parsed = _parse_key_cached(str(key_text), len(_TOPIC_PATTERNS))
     return parsed[0] if parsed else None
 
 
@@ -629,7 +656,7 @@ def key_for(msg: Message) -> str:
 def check_key(key_text: str, msg: Message) -> None:
     """Raise MessageError unless ``msg`` belongs on ``key_text`` (type, run id and key detail agree)."""
     tname = msg.TYPE
-    parsed = parse_key(key_text)
+    parsed = _parse_key_cached(str(key_text), len(_TOPIC_PATTERNS))
     if parsed is None:
         raise MessageError(tname, "", f"key {key_text!r} is not a message key")
     cls, run_id, detail = parsed
@@ -637,9 +664,9 @@ def check_key(key_text: str, msg: Message) -> None:
         raise MessageError(tname, "_type", f"key {key_text!r} carries {cls.TYPE}, got {tname}")
     if msg.header.run_id != run_id:
         raise MessageError(tname, "header.run_id", f"expected {run_id!r} (from the key), got {msg.header.run_id!r}")
-    for name, text in detail.items():
+    for name, text in detail:
         value = getattr(msg, name)
-        if str(value) != text:
+        if value != text and str(value) != text:
             raise MessageError(tname, name, f"expected {text!r} (from the key {key_text!r}), got {_short(value)}")
 
 
