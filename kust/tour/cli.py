@@ -29,6 +29,18 @@ def register(parser):
     ev.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
     ev.add_argument("--json", action="store_true", help="print the evaluated tour as JSON")
     ev.set_defaults(func=_evaluate)
+    op = sub.add_parser("optimize", help="re-time a tour for least total dv (the body sequence fixed)",
+                        description="Optimise the launch and event epochs for least total impulse (seed step 3) within the GTOC4 "
+                                    "rules, then evaluate the result. Exit code 1 if the result still breaks a rule.")
+    src = op.add_mutually_exclusive_group(required=True)
+    src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
+    src.add_argument("--example", nargs="?", const="example", metavar="NAME", help="a shipped example tour (default 'example')")
+    op.add_argument("--out", metavar="FILE.json", help="write the optimised, evaluated tour")
+    op.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
+    op.add_argument("--max-shift", type=float, metavar="DAYS", help="bound on how far each epoch may move")
+    op.add_argument("--min-leg", type=float, default=1.0, metavar="DAYS", help="shortest leg allowed (default 1 day)")
+    op.add_argument("--json", action="store_true", help="print the optimised tour as JSON")
+    op.set_defaults(func=_optimize)
 
 
 def _load(args):
@@ -63,14 +75,7 @@ def format_evaluation(res) -> str:
     return "\n".join(lines)
 
 
-def _evaluate(args) -> int:
-    from .evaluate import evaluate_tour
-
-    if args.max_revs < 0:
-        raise InputError(f"--max-revs: expected an integer >= 0, got {args.max_revs}")
-    tour = _load(args)
-    res = evaluate_tour(tour, max_revs=args.max_revs)
-    doc = res.to_dict()
+def _report(args, res, doc) -> int:
     if args.out:
         Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
     if args.json:
@@ -81,3 +86,34 @@ def _evaluate(args) -> int:
         if args.out:
             print(f"  written to {args.out}")
     return 1 if res.violations else 0
+
+
+def _check_revs(args):
+    if args.max_revs < 0:
+        raise InputError(f"--max-revs: expected an integer >= 0, got {args.max_revs}")
+
+
+def _evaluate(args) -> int:
+    from .evaluate import evaluate_tour
+
+    _check_revs(args)
+    res = evaluate_tour(_load(args), max_revs=args.max_revs)
+    return _report(args, res, res.to_dict())
+
+
+def _optimize(args) -> int:
+    from .optimize import optimize_epochs
+
+    _check_revs(args)
+    if args.max_shift is not None and not args.max_shift > 0:
+        raise InputError(f"--max-shift: expected a positive number of days, got {args.max_shift}")
+    if not args.min_leg > 0:
+        raise InputError(f"--min-leg: expected a positive number of days, got {args.min_leg}")
+    opt = optimize_epochs(_load(args), max_revs=args.max_revs, min_leg_days=args.min_leg, max_shift_days=args.max_shift)
+    doc = opt.evaluation.to_dict()
+    doc["optimization"] = {"initial_dv_kms": opt.initial_dv_kms, "total_dv_kms": opt.total_dv_kms, "success": opt.success,
+                           "message": opt.message, "nit": opt.nit, "nfev": opt.nfev}
+    if not args.json:
+        print(f"optimised epochs: total dv {opt.initial_dv_kms:.4f} -> {opt.total_dv_kms:.4f} km/s "
+              f"({opt.nit} iterations, {opt.nfev} evaluations: {opt.message})")
+    return _report(args, opt.evaluation, doc)

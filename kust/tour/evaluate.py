@@ -122,6 +122,50 @@ def rocket_mass(m0, dv_kms, c_kms=C.GTOC4_C_KMS):
     return m0 * math.exp(-dv_kms / c_kms)
 
 
+def chain_dv(v_earth, v_last, v_dep, v_arr, ok, launch_free=True):
+    """Least total impulse over the arc choices of a chain of legs, by dynamic programming.
+
+    v_earth: (3,) Earth velocity at launch; v_last: (3,) velocity of the rendezvous body; v_dep, v_arr:
+    (n_legs, ncol, 3) arc end velocities; ok: (n_legs, ncol). The launch costs max(0, |v_inf| - 4 km/s)
+    (nothing when ``launch_free`` is False: v_inf given), each flyby the velocity jump, the rendezvous the
+    match to the body. Returns ``(total_dv, columns)``; total is inf when no chain of arcs exists.
+    """
+    n, ncol = ok.shape
+    big = math.inf
+    if launch_free:
+        cost = np.maximum(0.0, np.linalg.norm(v_dep[0] - v_earth, axis=1) - C.GTOC4_VINF_MAX_KMS)
+    else:
+        cost = np.zeros(ncol)
+    cost = np.where(ok[0], cost, big)
+    back = np.zeros((n, ncol), dtype=np.int64)
+    with np.errstate(invalid="ignore"):
+        for j in range(1, n):
+            jump = np.linalg.norm(v_dep[j][None, :, :] - v_arr[j - 1][:, None, :], axis=2)  # (from, to)
+            total = cost[:, None] + np.where(ok[j - 1][:, None] & ok[j][None, :], jump, big)
+            total = np.where(np.isnan(total), big, total)
+            back[j] = np.argmin(total, axis=0)
+            cost = np.where(ok[j], total[back[j], np.arange(ncol)], big)
+        final = cost + np.where(ok[-1], np.linalg.norm(v_last[None, :] - v_arr[-1], axis=1), big)
+    final = np.where(np.isnan(final), big, final)
+    cols = np.zeros(n, dtype=np.int64)
+    cols[-1] = int(np.argmin(final))
+    for j in range(n - 1, 0, -1):
+        cols[j - 1] = back[j, cols[j]]
+    return float(final[cols[-1]]), cols
+
+
+def leg_arcs(table, names, epochs, max_revs):
+    """Lambert arcs of every leg of a body sequence at given epochs.
+
+    Returns ``(r, v, v_dep, v_arr, ok)``: body states (n+1, 3) and the arcs (n, 1+2*max_revs, ...)."""
+    epochs = np.asarray(epochs, dtype=float)
+    tofs = np.diff(epochs)
+    r, v = table.state_at(table.index(names), epochs)
+    lam = izzo2015(r[:-1], r[1:], np.maximum(tofs, 0.0) * C.DAY, C.MU_SUN, max_revs=max_revs, prograde=True)
+    ok = np.array(lam.ok, dtype=bool) & (tofs > 0)[:, None]
+    return r, v, np.array(lam.v1, dtype=float), np.array(lam.v2, dtype=float), ok
+
+
 def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None) -> TourEvaluation:
     """Evaluate ``tour`` impulsively (see the module docstring). Never raises on a bad tour: the rules
     it breaks are listed in the result."""
@@ -164,13 +208,8 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
                               math.nan, math.nan, n, flybys, duration, tuple(violations), (), max_revs)
 
     names = [B.EARTH] + [e.body for e in evs]
-    r, v = table.state_at(table.index(names), epochs)
     meta = _column_meta(max_revs)
-    ncol = len(meta)
-    lam = izzo2015(r[:-1], r[1:], np.maximum(tofs, 0.0) * C.DAY, C.MU_SUN, max_revs=max_revs, prograde=True)
-    v_dep = np.array(lam.v1, dtype=float)  # (n, ncol, 3)
-    v_arr = np.array(lam.v2, dtype=float)
-    ok = np.array(lam.ok, dtype=bool) & (tofs > 0)[:, None]
+    r, v, v_dep, v_arr, ok = leg_arcs(table, names, epochs, max_revs)
 
     miss = 0.0
     vinf_given = tour.launch_vinf_kms is not None
@@ -185,20 +224,8 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
         if miss > C.GTOC4_POS_TOL_KM:
             violations.append(Violation("flyby_position", f"with the given launch v_inf the first leg misses {evs[0].body} by {miss:.1f} km (> {C.GTOC4_POS_TOL_KM} km)"))
 
-    # dynamic programming over the chain of legs: cost[j][c] = least dv up to arriving on leg j by column c
-    big = math.inf
-    vinf0 = np.linalg.norm(v_dep[0] - v[0], axis=1)  # (ncol,)
-    cost = np.where(ok[0], np.maximum(0.0, vinf0 - C.GTOC4_VINF_MAX_KMS), big)
-    back = np.zeros((n, ncol), dtype=np.int64)
-    for j in range(1, n):
-        jump = np.linalg.norm(v_dep[j][None, :, :] - v_arr[j - 1][:, None, :], axis=2)  # (from, to)
-        total = cost[:, None] + np.where(ok[j - 1][:, None] & ok[j][None, :], jump, big)
-        total = np.where(np.isnan(total), big, total)
-        back[j] = np.argmin(total, axis=0)
-        cost = np.where(ok[j], total[back[j], np.arange(ncol)], big)
-    final = cost + np.where(ok[-1], np.linalg.norm(v[-1][None, :] - v_arr[-1], axis=1), big)
-    final = np.where(np.isnan(final), big, final)
-    if not np.isfinite(final).any():
+    final_cost, cols = chain_dv(v[0], v[-1], v_dep, v_arr, ok, launch_free=not vinf_given)
+    if not math.isfinite(final_cost):
         bad = [k for k in range(n) if not ok[k].any()]
         for k in bad:
             violations.append(Violation("no_arc", f"leg {k} ({names[k]} -> {names[k + 1]}) has no Lambert solution up to {max_revs} revolutions"))
@@ -207,10 +234,6 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
         return TourEvaluation(tour, 1, "no arc sequence", tour.launch_vinf_kms, math.nan, math.nan,
                               tuple(EventResult(e.body, e.mjd, e.kind, None, math.nan, math.nan) for e in evs),
                               math.nan, math.nan, n, flybys, duration, tuple(violations), (), max_revs)
-    cols = np.zeros(n, dtype=np.int64)
-    cols[-1] = int(np.argmin(final))
-    for j in range(n - 1, 0, -1):
-        cols[j - 1] = back[j, cols[j]]
 
     vinf_vec = v_dep[0, cols[0]] - v[0]
     vinf_norm = float(np.linalg.norm(vinf_vec))
@@ -239,6 +262,5 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
         results.append(EventResult(e.body, e.mjd, e.kind, arc, dv, mass))
     if mass < C.GTOC4_MDRY_KG:
         violations.append(Violation("final_mass", f"final mass {mass:.3f} kg is below {C.GTOC4_MDRY_KG} kg"))
-    status = 0
-    return TourEvaluation(tour, status, "evaluated", tuple(map(float, vinf_vec)), dv_launch, launch_mass, tuple(results),
+    return TourEvaluation(tour, 0, "evaluated", tuple(map(float, vinf_vec)), dv_launch, launch_mass, tuple(results),
                           total, mass, n, flybys, duration, tuple(violations), tuple(warnings), max_revs)
