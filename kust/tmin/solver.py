@@ -1,0 +1,492 @@
+"""Boundary-value problems of one leg (OM and Tmin), Newton and the continuation method.
+
+A leg (``LegSpec``) goes from a fixed osculating orbit x0 = (p, e_x, e_y, i_x, i_y) at true longitude
+L0 to a target orbit xf at Lf = L0 + dL, about one central body, with the time condition of the seed:
+- ``free_t0``: departure time free (p_t(0) = 0), arrival time fixed (geocentric leg, seed eq. (11)-(12));
+- ``free_tf``: departure time fixed, arrival free (p_t(Kf) = 0; selenocentric leg);
+- ``fixed``: both epochs fixed (p_t(0) unknown; the heliocentric feasibility leg).
+
+Unknowns z and residuals f (reference/tmin.md section 4.4), in the leg's scaled units:
+    OM:   z = [p_x(0) (5), p_LK(0), tvar, Kf]               f = [x(Kf) - xf (5), p_LK(0) + H(0), ftime, L_K(Kf) + Kf - Lf]
+    Tmin: z = [p_x(0) (5), p_LK(0), tvar, T, p_m(0), Kf]    f = [...same 7..., p_m(Kf), p_T(Kf), L_K(Kf) + Kf - Lf]
+tvar is t(0) for free_t0 and p_t(0) otherwise; ftime is t(Kf) - tf for free_t0/fixed and p_t(Kf) for free_tf.
+With ``fixed_thrust`` (the outer problem, seed eq. (14)), the T slot holds the angular range dL instead
+and T is the given one.
+
+The Jacobian df/dz (and df/dtau of the homotopy) is obtained by complex step through the whole
+integration (the outer derivative of CDNAD), all columns integrated in parallel (``dynamics.shoot_batch``).
+Continuation (reference/tmin.md 1.2): F(z, tau) = f(z, tau) - (1 - tau) f(z0, 0), followed along tau in
+[0, 1] by Euler predictor dz/dtau = -J^-1 (df/dtau + f(z0, 0)) and Newton corrector steps, the step in
+tau halved on failure and grown on easy success; tau may also scale the perturbations.
+
+Everything here is a pure function of its inputs; results are frozen dataclasses that carry every
+continuation and Newton step (``Step``) so a shooting node can publish them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import dynamics as D
+
+TIME_MODES = ("free_t0", "free_tf", "fixed")
+HSTEP = 1e-30
+
+
+@dataclass(frozen=True)
+class Step:
+    """One recorded step: stage name, homotopy parameter, Newton iteration, residual norms, step length, unknowns."""
+
+    stage: str
+    tau: float
+    iteration: int
+    residual_norm: float
+    residual_max: float
+    step: float
+    unknowns: tuple
+
+    def as_dict(self):
+        return {"stage": self.stage, "tau": self.tau, "iteration": self.iteration, "residual_norm": self.residual_norm,
+                "residual_max": self.residual_max, "step": self.step, "unknowns": list(self.unknowns)}
+
+
+@dataclass(frozen=True)
+class LegSpec:
+    """One leg in physical units (km, km/s, s, kg, N, rad). Epochs are seconds from ``epoch_ref``.
+
+    x0, xf: (p km, e_x, e_y, i_x, i_y); L0, Lf: true longitudes (Lf - L0 is the angular range, full
+    revolutions included); t0_s / tf_s: the fixed epoch(s) of the time mode; perturbation tables
+    (``eph_km``: (nb, n, 6) km, km/s relative to the central body on the uniform grid ``eph_t0_s`` +
+    k ``eph_h_s``) with the bodies' mu in ``eph_mu``; j2r2_km2 = J2 R^2 of the central body.
+    """
+
+    mu: float
+    x0: tuple
+    xf: tuple
+    L0: float
+    Lf: float
+    m0_kg: float
+    c_kms: float
+    time_mode: str
+    t0_s: float = 0.0
+    tf_s: float = 0.0
+    du_km: float = 0.0
+    eph_km: np.ndarray | None = field(default=None, compare=False, repr=False)
+    eph_t0_s: float = 0.0
+    eph_h_s: float = 1.0
+    eph_mu: tuple = ()
+    j2r2_km2: float = 0.0
+    name: str = "leg"
+
+    def __post_init__(self):
+        if self.time_mode not in TIME_MODES:
+            raise ValueError(f"time_mode: expected one of {TIME_MODES}, got {self.time_mode!r}")
+
+
+class Scaled:
+    """Scaled-unit view of a leg: mu = 1, DU, TU = sqrt(DU^3/mu), mass unit m0, force unit m0 DU/TU^2 (kg km/s^2)."""
+
+    def __init__(self, leg: LegSpec):
+        self.leg = leg
+        self.du = leg.du_km if leg.du_km > 0 else leg.x0[0]
+        self.tu = math.sqrt(self.du**3 / leg.mu)
+        self.vu = self.du / self.tu
+        self.fu_n = leg.m0_kg * self.du / self.tu**2 * 1000.0  # newtons
+        self.x0 = np.array([leg.x0[0] / self.du, *leg.x0[1:]], dtype=complex)
+        self.xf = np.array([leg.xf[0] / self.du, *leg.xf[1:]], dtype=complex)
+        self.t0 = leg.t0_s / self.tu
+        self.tf = leg.tf_s / self.tu
+        nb = len(leg.eph_mu)
+        if nb:
+            e = np.array(leg.eph_km, dtype=float)
+            e[:, :, :3] /= self.du
+            e[:, :, 3:] /= self.vu
+            self.eph = np.ascontiguousarray(e)
+        else:
+            self.eph = np.zeros((1, 2, 6))
+        par = [1.0, leg.c_kms / self.vu, 0.0, leg.j2r2_km2 / self.du**2, leg.eph_t0_s / self.tu, leg.eph_h_s / self.tu, nb]
+        par += [m / leg.mu for m in leg.eph_mu]
+        self.par = np.array(par, dtype=float)
+
+    def params(self, mode):
+        p = self.par.copy()
+        p[2] = float(mode)
+        return p
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A leg posed as OM or Tmin, optionally with fixed thrust (angular range unknown instead)."""
+
+    leg: LegSpec
+    mode: int = D.MODE_TMIN
+    fixed_thrust_n: float = 0.0
+    anchor: str = "final"  # with fixed thrust: which longitude stays fixed ("final": L0 = Lf - dL; "initial": Lf = L0 + dL)
+    rtol: float = 1e-11
+    atol: float = 1e-11
+    max_steps: int = 400000
+
+    @property
+    def nz(self):
+        return 10 if self.mode == D.MODE_TMIN else 8
+
+
+class Shooter:
+    """Evaluates residuals and complex-step Jacobians of a Problem (keeps the scaled model)."""
+
+    def __init__(self, prob: Problem):
+        self.prob = prob
+        self.sc = Scaled(prob.leg)
+        self.par = self.sc.params(prob.mode)
+        self.n_integrations = 0
+        self.n_steps = 0
+        self.last_status = 0
+
+    # --- layout ---------------------------------------------------------------------------------
+    def _initial(self, Z):
+        """Initial states (ncol, 18), Kf (ncol,), and the longitudes (L0, Lf) per column (complex)."""
+        prob, sc = self.prob, self.sc
+        leg = prob.leg
+        ncol = Z.shape[0]
+        tmin = prob.mode == D.MODE_TMIN
+        Y0 = np.zeros((ncol, D.NY), dtype=complex)
+        Y0[:, 0:5] = sc.x0
+        Y0[:, D.I_M] = 1.0
+        Y0[:, 8:14] = Z[:, 0:6]
+        if leg.time_mode == "free_t0":
+            Y0[:, D.I_T] = Z[:, 6]
+        else:
+            Y0[:, D.I_T] = sc.t0
+            Y0[:, D.I_PT] = Z[:, 6]
+        L0 = np.full(ncol, leg.L0, dtype=complex)
+        Lf = np.full(ncol, leg.Lf, dtype=complex)
+        if tmin:
+            if prob.fixed_thrust_n > 0:
+                Y0[:, D.I_THR] = prob.fixed_thrust_n / sc.fu_n
+                dL = Z[:, 7]
+                if prob.anchor == "final":
+                    L0 = Lf - dL
+                else:
+                    Lf = L0 + dL
+            else:
+                Y0[:, D.I_THR] = Z[:, 7]
+            Y0[:, D.I_PM] = Z[:, 8]
+        Y0[:, D.I_LK] = L0
+        return Y0, Z[:, -1].copy(), L0, Lf
+
+    def residual_cols(self, Z, sp):
+        """Residual vectors for each row of Z (complex), perturbation scales sp (ncol,)."""
+        prob, sc = self.prob, self.sc
+        Y0, Kf, L0, Lf = self._initial(Z)
+        ncol = Z.shape[0]
+        Yf = np.zeros_like(Y0)
+        H0 = np.zeros(ncol, dtype=complex)
+        Hf = np.zeros(ncol, dtype=complex)
+        info = np.zeros((ncol, 3), dtype=np.int64)
+        D.shoot_batch(Y0, Kf, np.asarray(sp, dtype=complex), self.par, sc.eph, prob.rtol, prob.atol, 1e-4, prob.max_steps, Yf, H0, Hf, info)
+        self.n_integrations += ncol
+        self.n_steps += int(info[0, 0] + info[0, 1])
+        self.last_status = int(info[:, 2].max())
+        tmin = prob.mode == D.MODE_TMIN
+        F = np.zeros((ncol, prob.nz), dtype=complex)
+        F[:, 0:5] = Yf[:, 0:5] - sc.xf
+        F[:, 5] = Y0[:, D.I_PLK] + H0
+        if prob.leg.time_mode == "free_tf":
+            F[:, 6] = Yf[:, D.I_PT]
+        else:
+            F[:, 6] = Yf[:, D.I_T] - sc.tf
+        if tmin:
+            F[:, 7] = Yf[:, D.I_PM]
+            F[:, 8] = Yf[:, D.I_PTHR]
+        F[:, -1] = Yf[:, D.I_LK] + Kf - Lf
+        return F, Yf, H0, Hf
+
+    def residual(self, z, sp=1.0):
+        F, _, _, _ = self.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([sp]))
+        return F[0].real
+
+    def jacobian(self, z, sp=1.0, with_tau=False, dsp=0.0):
+        """(f, J) at z, and df/dtau = df/dsp * dsp if with_tau (complex step on each unknown and on sp)."""
+        n = self.prob.nz
+        ncol = n + (1 if with_tau else 0)
+        Z = np.tile(np.asarray(z, dtype=complex), (ncol, 1))
+        spv = np.full(ncol, sp, dtype=complex)
+        for j in range(n):
+            Z[j, j] += 1j * HSTEP
+        if with_tau:
+            spv[n] += 1j * HSTEP
+        F, _, _, _ = self.residual_cols(Z, spv)
+        f = F[0].real.copy()
+        J = (F[:n].imag / HSTEP).T.copy()
+        ftau = (F[n].imag / HSTEP) * dsp if with_tau else None
+        return f, J, ftau
+
+    def trajectory(self, z, sp=1.0, max_points=400000):
+        """Accepted integration points of the nominal solution: (s, y (n, 18)) real, scaled units."""
+        Y0, Kf, L0, Lf = self._initial(np.asarray(z, dtype=complex)[None, :])
+        rec = np.zeros((max_points, 1 + D.NY))
+        yf, na, nr, st = D.integrate(Y0[0], Kf[0], complex(sp), self.par, self.sc.eph, self.prob.rtol, self.prob.atol, 1e-4,
+                                     self.prob.max_steps, True, rec)
+        k = min(na + 1, max_points)
+        return rec[:k, 0], rec[:k, 1:], Kf[0].real
+
+
+def _norms(f):
+    return float(np.linalg.norm(f)), float(np.max(np.abs(f)))
+
+
+def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", history=None, max_step=None):
+    """Damped Newton on f(z, sp) = 0. Returns (z, converged, iterations, residual norm)."""
+    z = np.asarray(z, dtype=float).copy()
+    hist = history if history is not None else []
+    f, J, _ = shooter.jacobian(z, sp)
+    nrm, mx = _norms(f)
+    hist.append(Step(stage, 1.0, 0, nrm, mx, 0.0, tuple(z)))
+    for it in range(1, max_iter + 1):
+        if not np.all(np.isfinite(f)) or shooter.last_status:
+            return z, False, it - 1, nrm
+        if mx < tol:
+            return z, True, it - 1, nrm
+        try:
+            dz = np.linalg.solve(J, -f)
+        except np.linalg.LinAlgError:
+            return z, False, it - 1, nrm
+        lam = 1.0
+        if max_step is not None:
+            big = np.max(np.abs(dz) / max_step)
+            if big > 1.0:
+                lam = 1.0 / big
+        accepted = False
+        for _ in range(12):
+            zt = z + lam * dz
+            ft, Jt, _ = shooter.jacobian(zt, sp)
+            nt, mt = _norms(ft)
+            if np.all(np.isfinite(ft)) and shooter.last_status == 0 and nt < (1.0 - 1e-4 * lam) * nrm:
+                accepted = True
+                break
+            lam *= 0.5
+        if not accepted:
+            return z, False, it, nrm
+        z, f, J, nrm, mx = zt, ft, Jt, nt, mt
+        hist.append(Step(stage, 1.0, it, nrm, mx, lam, tuple(z)))
+    return z, mx < tol, max_iter, nrm
+
+
+def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-6, tol=1e-10, dtau0=0.1, dtau_min=1e-4,
+                 newton_iter=6, stage="continuation", history=None, max_steps=400):
+    """Follow F(z, tau) = f(z, sp(tau)) - (1 - tau) f(z0, sp0) = 0 from tau = 0 (z = z0) to tau = 1, then polish.
+
+    Returns (z, converged, n_path_steps, message).
+    """
+    hist = history if history is not None else []
+    z = np.asarray(z0, dtype=float).copy()
+    dsp = sp1 - sp0
+    b = shooter.residual(z, sp0)
+    if not np.all(np.isfinite(b)):
+        return z, False, 0, "the starting point does not integrate"
+    tau = 0.0
+    dtau = dtau0
+    n = 0
+    nrm_b = float(np.linalg.norm(b))
+    hist.append(Step(stage, 0.0, 0, nrm_b, float(np.max(np.abs(b))), 0.0, tuple(z)))
+    while tau < 1.0 and n < max_steps:
+        n += 1
+        sp = sp0 + dsp * tau
+        f, J, ftau = shooter.jacobian(z, sp, with_tau=True, dsp=dsp)
+        try:
+            dzdt = np.linalg.solve(J, -(ftau + b))
+        except np.linalg.LinAlgError:
+            return z, False, n, f"singular Jacobian at tau = {tau:.6g}"
+        while True:
+            dt = min(dtau, 1.0 - tau)
+            tnew = tau + dt
+            spn = sp0 + dsp * tnew
+            zc = z + dt * dzdt
+            ok = False
+            for it in range(newton_iter):
+                fc, Jc, _ = shooter.jacobian(zc, spn)
+                Fc = fc - (1.0 - tnew) * b
+                nc, mc = _norms(Fc)
+                hist.append(Step(stage, tnew, it, nc, mc, dt, tuple(zc)))
+                if not np.all(np.isfinite(Fc)) or shooter.last_status:
+                    break
+                thr = tol_path * max(1.0, nrm_b) if tnew < 1.0 else tol
+                if mc < thr:
+                    ok = True
+                    break
+                try:
+                    zc = zc + np.linalg.solve(Jc, -Fc)
+                except np.linalg.LinAlgError:
+                    break
+            if ok:
+                tau, z = tnew, zc
+                dtau = min(dt * (2.0 if it <= 2 else 1.0), 0.5)
+                break
+            dtau = dt * 0.5
+            if dtau < dtau_min:
+                return z, False, n, f"continuation step fell below {dtau_min} at tau = {tau:.6g}"
+    if tau < 1.0:
+        return z, False, n, f"continuation did not reach tau = 1 in {max_steps} steps"
+    z, conv, _, nrm = newton(shooter, z, sp1, tol=tol, stage=stage + "/polish", history=hist)
+    return z, conv, n, "converged" if conv else f"final Newton did not converge (|f| = {nrm:.3g})"
+
+
+def om_costate_profile(shooter: Shooter, z):
+    """Along the OM solution: (K, t, |a|) in scaled units (a = k2 |A|, the optimal OM acceleration)."""
+    s, Y, Kf = shooter.trajectory(z)
+    K = s * Kf
+    p, ex, ey, ix, iy, lk = (Y[:, j] for j in range(6))
+    L = K + lk
+    cl, sl = np.cos(L), np.sin(L)
+    q = 1 + ex * cl + ey * sl
+    s2 = 1 + ix**2 + iy**2
+    xi = ix * sl - iy * cl
+    pp, pex, pey, pix, piy, plk = (Y[:, 8 + j] for j in range(6))
+    At = 2 * p * pp + ((q + 1) * cl + ex) * pex + ((q + 1) * sl + ey) * pey
+    Ar = q * (sl * pex - cl * pey)
+    An = xi * (-ey * pex + ex * pey + plk) + 0.5 * s2 * (cl * pix + sl * piy)
+    k2 = np.sqrt(p) / q
+    return K, Y[:, D.I_T], k2 * np.sqrt(Ar**2 + At**2 + An**2)
+
+
+def tmin_guess_from_om(shooter_om: Shooter, z_om, fixed_thrust=None):
+    """Initial Tmin unknowns from an OM solution (reference/tmin.md 1.3, a suggestion, not the seed's):
+    T0 = m0 * mean OM acceleration, costates scaled by lambda = Kf/dt (from p_T(Kf) = 0 to first order),
+    p_m(0) = -T0^2 Kf. With fixed_thrust (scaled) the T slot carries the angular range instead."""
+    K, t, a = om_costate_profile(shooter_om, z_om)
+    dt = t[-1] - t[0]
+    kf = float(z_om[-1])
+    T0 = float(np.trapezoid(a, t) / dt) if dt > 0 else 0.0
+    lam = kf / dt
+    z = np.zeros(10)
+    z[0:6] = lam * np.asarray(z_om[0:6])
+    z[6] = z_om[6] * (lam if shooter_om.prob.leg.time_mode != "free_t0" else 1.0)
+    z[7] = T0 if fixed_thrust is None else fixed_thrust
+    z[8] = -T0 * T0 * kf
+    z[9] = kf
+    return z, T0
+
+
+@dataclass(frozen=True)
+class LegResult:
+    """Outcome of one leg's Tmin problem (scipy-style: non-convergence is a result, not an exception).
+
+    status: 0 converged, 1 the OM stage failed, 2 the Tmin stage failed, 3 the fixed-thrust stage failed.
+    thrust_n: the minimum thrust (or the given one with fixed thrust); revs: the angular range in revolutions;
+    t0_s, tf_s: epochs of departure and arrival (s from the leg's reference); final_mass_kg.
+    z: unknowns in scaled units (see module doc); history: every continuation / Newton step.
+    """
+
+    status: int
+    message: str
+    thrust_n: float
+    revs: float
+    dL: float
+    t0_s: float
+    tf_s: float
+    final_mass_kg: float
+    z: tuple
+    residual: tuple
+    n_integrations: int
+    n_integration_steps: int
+    n_path_steps: int
+    n_newton: int
+    history: tuple = field(repr=False, default=())
+
+    @property
+    def success(self) -> bool:
+        return self.status == 0
+
+    @property
+    def duration_s(self) -> float:
+        return self.tf_s - self.t0_s
+
+
+def _count_newton(hist):
+    return sum(1 for h in hist if h.iteration > 0)
+
+
+def _leg_result(shooter: Shooter, z, status, message, hist, n_path):
+    prob = shooter.prob
+    sc = shooter.sc
+    F, Yf, _, _ = shooter.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([1.0 + 0j]))
+    Y0, Kf, L0, Lf = shooter._initial(np.asarray(z, dtype=complex)[None, :])
+    y0, yf = Y0[0].real, Yf[0].real
+    dL = float((Lf - L0)[0].real)
+    T = y0[D.I_THR] * sc.fu_n if prob.mode == D.MODE_TMIN else float("nan")
+    return LegResult(
+        status=status, message=message, thrust_n=float(T), revs=dL / (2 * math.pi), dL=dL,
+        t0_s=float(y0[D.I_T] * sc.tu), tf_s=float(yf[D.I_T] * sc.tu),
+        final_mass_kg=float(yf[D.I_M] * prob.leg.m0_kg) if prob.mode == D.MODE_TMIN else float("nan"),
+        z=tuple(float(v) for v in z), residual=tuple(float(v) for v in F[0].real),
+        n_integrations=shooter.n_integrations, n_integration_steps=shooter.n_steps, n_path_steps=n_path,
+        n_newton=_count_newton(hist), history=tuple(hist),
+    )
+
+
+def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11):
+    """Energy-optimal (OM) solution of a leg: residual homotopy from the ballistic arc z = 0 with the
+    perturbations off, then (if sp > 0) continuation of the perturbation scale 0 -> sp.
+    Returns (shooter, z, converged, message, n_path_steps)."""
+    hist = history if history is not None else []
+    sh = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol))
+    z0 = np.zeros(8)
+    z0[-1] = leg.Lf - leg.L0
+    if leg.time_mode == "free_t0":
+        # start the ballistic arc so that its time residual is small: t(Kf) - t(0) of the unthrusted orbit
+        f0 = sh.residual(z0, 0.0)
+        z0[6] = -f0[6]
+    z, conv, n, msg = continuation(sh, z0, sp0=0.0, sp1=0.0, stage="om", history=hist)
+    if conv and sp != 0.0:
+        z, conv, n2, msg = continuation(sh, z, sp0=0.0, sp1=sp, stage="om/perturbations", history=hist)
+        n += n2
+    return sh, z, conv, msg, n
+
+
+def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11) -> LegResult:
+    """T_min of a leg with fixed angular range: OM first (``solve_om``), then the Tmin problem by the
+    residual homotopy from the OM-based guess (``tmin_guess_from_om``)."""
+    hist = []
+    sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol)
+    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
+    if not conv:
+        z = np.zeros(10)
+        z[-1] = leg.Lf - leg.L0
+        return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n)
+    zt, _ = tmin_guess_from_om(sh_om, z_om)
+    z, conv, n2, msg = continuation(sh, zt, sp0=sp, sp1=sp, stage="tmin", history=hist)
+    return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2)
+
+
+def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, max_iter=30):
+    """The outer problem (seed eq. (14)) for one leg: the angular range dL at which T_min = thrust_n.
+
+    Starts from a Tmin solution z_tmin of the same leg; continuation in the thrust from its T_min to
+    thrust_n with dL unknown (T slot). Returns a LegResult whose ``dL``/``revs`` is the range sought."""
+    hist = history if history is not None else []
+    sh0 = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
+    T_start = float(z_tmin[7]) * sh0.sc.fu_n
+    z = np.array(z_tmin, dtype=float).copy()
+    z[7] = leg.Lf - leg.L0
+    # continuation in the thrust: a sequence of fixed-thrust Newton solves, step adapted
+    lam, dlam = 0.0, 0.25
+    n = 0
+    sh = None
+    while lam < 1.0:
+        lt = min(1.0, lam + dlam)
+        T = T_start + (thrust_n - T_start) * lt
+        sh = Shooter(Problem(leg, mode=D.MODE_TMIN, fixed_thrust_n=T, anchor=anchor, rtol=rtol, atol=rtol))
+        # first-order predictor for dL from dT_min/d(dL) is left to Newton (damped)
+        zn, conv, it, nrm = newton(sh, z, sp, tol=1e-10, max_iter=max_iter, stage=f"fixed-thrust T={T:.6g}N", history=hist)
+        n += 1
+        if conv:
+            lam, z = lt, zn
+            dlam = min(2 * dlam, 1.0) if it <= 4 else dlam
+        else:
+            dlam *= 0.5
+            if dlam < 1e-3:
+                return _leg_result(sh, z, 3, f"fixed-thrust continuation stalled at T = {T:.6g} N", hist, n)
+    return _leg_result(sh, z, 0, "converged", hist, n)

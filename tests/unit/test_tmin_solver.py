@@ -1,0 +1,86 @@
+"""Tmin boundary-value problems: the analytic spiral, a reduced-revolution 3-D problem, the outer problem.
+
+Iteration counts are bounded, never wall time.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from kust.tmin import analytic
+from kust.tmin import dynamics as D
+from kust.tmin import solver as S
+
+MU = 398600.4415
+C = 3500 * 9.80665 / 1000
+
+
+def test_spiral_matches_analytic_tmin():
+    r0, rf, revs = 7000.0, 7700.0, 20
+    leg = S.LegSpec(mu=MU, x0=(r0, 0, 0, 0, 0), xf=(rf, 0, 0, 0, 0), L0=0.0, Lf=2 * math.pi * revs, m0_kg=1000.0, c_kms=C,
+                    time_mode="free_t0")
+    res = S.solve_tmin(leg)
+    assert res.success, res.message
+    ref = analytic.spiral_tmin(MU, r0, rf, leg.Lf, 1000.0, C)
+    assert res.thrust_n == pytest.approx(ref, rel=5e-5)
+    # the c -> inf limit is a different number: the test can tell the mass flow apart
+    inf = 1000 * ((MU / r0) ** 2 - (MU / rf) ** 2) / (4 * MU * leg.Lf) * 1000
+    assert abs(res.thrust_n - inf) / inf > 2e-3
+    # constant thrust: m_f = m0 - T dt / c
+    assert res.final_mass_kg == pytest.approx(1000.0 - res.thrust_n / 1000 * res.duration_s / C, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def leg3d():
+    return S.LegSpec(mu=MU, x0=(7000.0, 0.01, 0.0, 0.02, 0.0), xf=(7700.0, 0.0, 0.02, 0.0, 0.01), L0=0.3, Lf=0.3 + 2 * math.pi * 10,
+                     m0_kg=1000.0, c_kms=C, time_mode="free_tf")
+
+
+@pytest.fixture(scope="module")
+def sol3d(leg3d):
+    return S.solve_tmin(leg3d)
+
+
+def test_reduced_revolution_tmin_converges_with_bounded_iterations(sol3d):
+    res = sol3d
+    assert res.success, res.message
+    assert max(abs(v) for v in res.residual) < 1e-10
+    assert res.n_newton <= 40
+    assert res.n_path_steps <= 30
+    assert res.n_integrations <= 400
+    assert 1.0 < res.thrust_n < 100.0
+    # the history records every step, with the final residual last
+    assert len(res.history) >= res.n_newton
+    assert res.history[-1].residual_max < 1e-10
+    assert {h.stage.split("/")[0] for h in res.history} >= {"om", "tmin"}
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.status = 5
+
+
+def test_time_modes_agree_and_first_integral_holds(leg3d, sol3d):
+    for mode in ("fixed", "free_t0"):
+        leg = dataclasses.replace(leg3d, time_mode=mode, t0_s=sol3d.t0_s, tf_s=sol3d.tf_s)
+        res = S.solve_tmin(leg)
+        assert res.success, (mode, res.message)
+        assert res.thrust_n == pytest.approx(sol3d.thrust_n, rel=1e-8)
+    sh = S.Shooter(S.Problem(leg3d, mode=D.MODE_TMIN))
+    s, Y, kf = sh.trajectory(sol3d.z)
+    vals = [D.hamiltonian(Y[k].astype(complex), complex(kf * s[k]), 1.0 + 0j, sh.par, sh.sc.eph).real + Y[k, D.I_PLK]
+            for k in range(0, len(s), max(1, len(s) // 40))]
+    assert np.ptp(vals) < 1e-9
+    assert abs(vals[0]) < 1e-10  # the transversality condition H + p_LK = 0 holds all along
+    # no coast arcs: the switching function is positive (p_m <= 0)
+    assert np.all(Y[:, D.I_PM] <= 1e-14)
+
+
+def test_outer_problem_recovers_the_angular_range(leg3d, sol3d):
+    """Tmin(dL1) = T1; from a solution at another range, the fixed-thrust problem with T1 returns dL1."""
+    leg2 = dataclasses.replace(leg3d, Lf=leg3d.L0 + 2 * math.pi * 9)
+    sol2 = S.solve_tmin(leg2)
+    assert sol2.success
+    assert sol2.thrust_n > sol3d.thrust_n  # T_min decreases with the angular range
+    res = S.solve_fixed_thrust(leg2, sol3d.thrust_n, sol2.z, anchor="initial")
+    assert res.success, res.message
+    assert res.dL == pytest.approx(leg3d.Lf - leg3d.L0, rel=1e-8)
