@@ -711,7 +711,7 @@ def decode(payload, expected: type | None = None, max_size: int | None = None) -
     tname = data.get("_type")
     cls = REGISTRY.get(tname) if isinstance(tname, str) else None
     if cls is None:
-        raise MessageError(want(), "_type", f"expected a known type name (one of {sorted(REGISTRY)}), got {_short(tname)}")
+        raise MessageError(want(), "_type", f"expected a known type name (one of the {len(REGISTRY)} in messages.REGISTRY, e.g. 'kust.Task/1'), got {_short(tname)}")
     if expected is not None and cls is not expected:
         raise MessageError(want(), "_type", f"expected {want()!r}, got {tname!r}")
     return _from_map(cls, data)

@@ -407,6 +407,8 @@ def scan_recording(path: str, scan: Optional[RecordingScan] = None) -> Iterator[
 
 
 def _truncation_text(exc: Exception, pos: int, size: int) -> str:
+    if pos == size:
+        return f"no MCAP footer: the file ends after a complete record at byte {size} (its writer did not finish)"
     kind = type(exc).__name__
     return (f"incomplete or damaged record after byte {pos} of {size} ({kind}: {exc}); "
             f"messages up to the last complete chunk were read")
