@@ -315,11 +315,12 @@ def stage1_digest(kept) -> str:
 
 
 def stage1_document(kept, grid: dict, n_problems: int) -> str:
-    """The text of stage1.json: byte-identical for the same kept set, grid and problem count."""
+    """The text of stage1.json: byte-identical for the same kept set, grid and problem count (how the
+    grid was split into tasks is left out: it does not change the outcome)."""
     kept = [Transfer.from_dict(t) for t in kept]
     head = {
         "format": FORMAT,
-        "grid": grid,
+        "grid": {k: v for k, v in grid.items() if not k.startswith("chunk_")},  # the split changes nothing
         "n_problems": int(n_problems),
         "n_kept": len(kept),
         "n_bodies_reached": len({t.body for t in kept}),
