@@ -41,6 +41,19 @@ def register(parser):
     op.add_argument("--min-leg", type=float, default=1.0, metavar="DAYS", help="shortest leg allowed (default 1 day)")
     op.add_argument("--json", action="store_true", help="print the optimised tour as JSON")
     op.set_defaults(func=_optimize)
+    gr = sub.add_parser("grow", help="grow and prune a bush of tours in this process; write the best tour",
+                        description="Grow the bush (seed steps 2-5) from stage-one transfers: each stage adds one asteroid by "
+                                    "close-approach search and Lambert legs, optimises the last epochs, prunes; the best tour "
+                                    "(most asteroids, then mass) ends with a rendezvous and is evaluated.")
+    src = gr.add_mutually_exclusive_group(required=True)
+    src.add_argument("--stage1", metavar="stage1.json", help="stage-one transfers (written by `kust run`)")
+    src.add_argument("--launch", metavar="MJD0:MJD1", help="screen stage one here over this launch interval (10-day steps)")
+    gr.add_argument("--stages", type=int, default=3, help="asteroids to add after the first (default 3)")
+    gr.add_argument("--keep", type=int, default=50, help="branches kept per stage (default 50; the seed kept 1000-1200)")
+    gr.add_argument("--children", type=int, default=5, help="children per branch (default 5)")
+    gr.add_argument("--out", metavar="TOUR.json", help="write the best tour, evaluated")
+    gr.add_argument("--json", action="store_true", help="print the best tour as JSON")
+    gr.set_defaults(func=_grow, max_revs=2)
 
 
 def _load(args):
@@ -86,6 +99,37 @@ def _report(args, res, doc) -> int:
         if args.out:
             print(f"  written to {args.out}")
     return 1 if res.violations else 0
+
+
+def _grow(args) -> int:
+    from . import bush, screening
+    from .evaluate import evaluate_tour
+
+    for name in ("stages", "keep", "children"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
+    if args.stage1:
+        _, transfers = screening.read_stage1(args.stage1)
+    else:
+        try:
+            t0, t1 = (float(x) for x in args.launch.split(":"))
+        except ValueError:
+            raise InputError(f"--launch: expected MJD0:MJD1, got {args.launch!r}") from None
+        grid = screening.resolve_grid({"launch_first_mjd": t0, "launch_last_mjd": t1})
+        transfers = screening.merge_stage1(screening.screen(t.params).candidates for t in screening.make_tasks(grid))
+    if not transfers:
+        raise InputError("stage one: no transfers to grow from")
+    res = bush.grow(transfers, args.stages, {"max_children": args.children}, {"keep": args.keep})
+    if not args.json:
+        print(f"stage 1: {len(transfers)} transfers")
+        for st in res.stages:
+            print(f"stage {st['stage']}: {st['n_parents']} branches -> {st['n_children']} children -> {st['n_kept']} kept "
+                  f"(best dv {st['best_dv_kms']:.4f} km/s, shortest {st['shortest_days']:.1f} d)")
+    if res.final is None:
+        print("no branch keeps 500 kg", file=sys.stderr)
+        return 1
+    ev = evaluate_tour(res.final.to_tour(), max_revs=args.max_revs)
+    return _report(args, ev, ev.to_dict())
 
 
 def _check_revs(args):
