@@ -44,7 +44,7 @@ STATUS_MESSAGES = {
 
 MAX_ITER = 50
 """Iteration cap of the Laguerre-Conway solver (a few steps are typical)."""
-PARALLEL_THRESHOLD = 4000
+PARALLEL_THRESHOLD = 2000
 """Batches at least this large are spread over all cores (numba prange); smaller ones run serially."""
 
 _TWO_PI = 2.0 * math.pi

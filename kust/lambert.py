@@ -59,7 +59,7 @@ MAX_ITER_ZERO_REV = 15
 MAX_ITER_MULTI_REV = 40
 MAX_ITER_TMIN = 20
 """Iteration caps (Householder zero-rev / multi-rev, Halley for T_min)."""
-PARALLEL_THRESHOLD = 1000
+PARALLEL_THRESHOLD = 2000
 """Batches with at least this many problems use all cores (numba prange); smaller ones run serially."""
 BATTIN_BAND = 0.01
 """|x - 1| below this uses Battin's series for T(x) (zero revolutions)."""
@@ -168,6 +168,31 @@ def _tmin(lam, m, t00):
     return x, t
 
 
+_SPLIT = 134217729.0  # 2^27 + 1, Dekker's splitting constant
+
+
+@njit(cache=True)
+def _two_product(a, b):
+    """p, e with p = fl(a b) and a b = p + e exactly (Dekker 1971)."""
+    p = a * b
+    t = _SPLIT * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLIT * b
+    bh = t - (t - b)
+    bl = b - bh
+    e = ((ah * bh - p) + ah * bl + al * bh) + al * bl
+    return p, e
+
+
+@njit(cache=True)
+def _diff_of_products(a, b, c, d):
+    """a b - c d to nearly full relative precision, also when the two products nearly cancel."""
+    p1, e1 = _two_product(a, b)
+    p2, e2 = _two_product(c, d)
+    return (p1 - p2) + (e1 - e2)
+
+
 @njit(cache=True)
 def _fail_columns(v1, v2, status, iters, j0, code):
     for j in range(j0, status.shape[0]):
@@ -189,25 +214,39 @@ def _izzo_one(r1, r2, tof, mu, max_revs, prograde, v1, v2, status, iters):
     if not (tof > 0.0 and math.isfinite(tof)):
         _fail_columns(v1, v2, status, iters, 0, BAD_TOF)
         return
-    cx = r2[0] - r1[0]
-    cy = r2[1] - r1[1]
-    cz = r2[2] - r1[2]
-    cn = math.sqrt(cx * cx + cy * cy + cz * cz)
-    s = 0.5 * (r1n + r2n + cn)
-    i1x, i1y, i1z = r1[0] / r1n, r1[1] / r1n, r1[2] / r1n
-    i2x, i2y, i2z = r2[0] / r2n, r2[1] / r2n, r2[2] / r2n
-    hx = i1y * i2z - i1z * i2y
-    hy = i1z * i2x - i1x * i2z
-    hz = i1x * i2y - i1y * i2x
+    # geometry without cancellation near 0 and 180 degrees: with h = r1 x r2 (compensated products when
+    # nearly collinear), D = r1 r2 - r1.r2 and S = r1 r2 + r1.r2, D S = |h|^2; one of them is free of
+    # cancellation and gives the other; then c^2 = (r1 - r2)^2 + 2 D and lambda^2 = 1 - c/s = S / (2 s^2)
+    hx = r1[1] * r2[2] - r1[2] * r2[1]
+    hy = r1[2] * r2[0] - r1[0] * r2[2]
+    hz = r1[0] * r2[1] - r1[1] * r2[0]
+    rr = r1n * r2n
     hn = math.sqrt(hx * hx + hy * hy + hz * hz)
-    if hn < DEGENERATE_SIN:
+    if hn < 1e-3 * rr:
+        hx = _diff_of_products(r1[1], r2[2], r1[2], r2[1])
+        hy = _diff_of_products(r1[2], r2[0], r1[0], r2[2])
+        hz = _diff_of_products(r1[0], r2[1], r1[1], r2[0])
+        hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if not hn >= DEGENERATE_SIN * rr:
         _fail_columns(v1, v2, status, iters, 0, DEGENERATE)
         return
+    dot = r1[0] * r2[0] + r1[1] * r2[1] + r1[2] * r2[2]
+    if dot >= 0.0:
+        s_plus = rr + dot
+        d_minus = hn * hn / s_plus
+    else:
+        d_minus = rr - dot
+        s_plus = hn * hn / d_minus
+    dr = r1n - r2n
+    cn = math.sqrt(dr * dr + 2.0 * d_minus)
+    s = 0.5 * (r1n + r2n + cn)
     hx /= hn
     hy /= hn
     hz /= hn
-    lam2 = 1.0 - cn / s
-    lam = math.sqrt(lam2) if lam2 > 0.0 else 0.0
+    i1x, i1y, i1z = r1[0] / r1n, r1[1] / r1n, r1[2] / r1n
+    i2x, i2y, i2z = r2[0] / r2n, r2[1] / r2n, r2[2] / r2n
+    lam2 = s_plus / (2.0 * s * s)
+    lam = math.sqrt(lam2)
     # orbit normal: +h for the short way; prograde motion wants a positive z component
     sgn = 1.0
     if hz < 0.0:
@@ -226,8 +265,8 @@ def _izzo_one(r1, r2, tof, mu, max_revs, prograde, v1, v2, status, iters):
 
     t_star = math.sqrt(2.0 * mu / (s * s * s)) * tof
     gamma = math.sqrt(0.5 * mu * s)
-    rho = (r1n - r2n) / cn
-    sigma = math.sqrt(max(0.0, 1.0 - rho * rho))
+    rho = dr / cn
+    sigma = math.sqrt(2.0 * d_minus) / cn
     t00 = math.acos(lam) + lam * math.sqrt(max(0.0, 1.0 - lam * lam))
     t1 = 2.0 / 3.0 * (1.0 - lam * lam * lam)
 

@@ -241,6 +241,28 @@ def test_multi_rev_too_short_tof_has_no_solution_status():
     assert err.max() < 1e-10
 
 
+@pytest.mark.parametrize("angle", [math.pi, 0.0])
+@pytest.mark.parametrize("eps", [1e-3, 1e-6, 1e-9])
+def test_nearly_collinear_geometry_still_accurate(angle, eps):
+    """Transfer angles within eps of 180 or 0 degrees (but above DEGENERATE_SIN) keep full accuracy."""
+    rng = np.random.default_rng(31)
+    n = 300
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    w = np.cross(u, rng.normal(size=(n, 3)))
+    w /= np.linalg.norm(w, axis=1)[:, None]
+    theta = angle + (eps if angle == 0.0 else -eps)
+    r1 = u * rng.uniform(0.8, 1.3, n)[:, None] * AU
+    r2 = (u * np.cos(theta) + w * np.sin(theta)) * rng.uniform(0.8, 1.3, n)[:, None] * AU
+    tof = rng.uniform(100.0, 700.0, n) * DAY
+    res = lambert.izzo2015(r1, r2, tof, MU, max_revs=1)
+    assert res.ok[:, 0].all() and res.ok[:, 1:].any()
+    for j in range(3):
+        m = res.ok[:, j]
+        err, _ = reach_error(r1[m], r2[m], res.v1[m, j], tof[m])
+        assert err.max() < 1e-10, j
+
+
 def test_degenerate_and_invalid_problems_are_statuses_not_exceptions():
     r1 = np.array([AU, 0.0, 0.0])
     r2 = np.array(
