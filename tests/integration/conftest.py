@@ -57,6 +57,16 @@ class NodeProc:
     def log(self) -> str:
         return "\n".join(self.lines)
 
+    def wait_log(self, predicate, timeout=10.0) -> bool:
+        """Wait (bounded) until ``predicate(log_text)`` holds: log lines arrive through a pipe, later
+        than the node's messages."""
+        deadline = time.monotonic() + timeout
+        while not predicate(self.log):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def signal(self, sig):
         try:
             os.killpg(self.proc.pid, sig)
@@ -179,6 +189,8 @@ class Harness:
             if r.ok is not None:
                 return M.decode(r.ok.payload.to_bytes(), M.WorkReply)
         return None
+
+    alive_ids = staticmethod(lambda items: alive_ids(items))
 
     def close(self):
         for p in self.procs:

@@ -8,7 +8,6 @@ import zenoh
 import messages as M
 from kust.tour import screening
 
-from .conftest import alive_ids
 
 GRID = {"bodies": ["2007FS3", "2008CE119", "65733", "3361"], "chunk_bodies": 2}  # 2 tasks
 
@@ -18,7 +17,7 @@ def _start(h, **options):
     p = h.node("coordinator", "--mode", "router", "--listen", h.endpoint, node_id="coordinator", options=opts)
     h.open("client", connect=[h.endpoint], proc=p)
     alive = h.collect_alive()
-    assert alive.wait_for(lambda it: "coordinator" in alive_ids(it), 30, p), p.log
+    assert alive.wait_for(lambda it: "coordinator" in h.alive_ids(it), 30, p), p.log
     return p
 
 
@@ -34,7 +33,7 @@ def test_coordinator_hands_out_tasks_merges_results_and_ends_the_run(harness, tm
     p = _start(h, out_dir=str(tmp_path), linger_s=60.0)
     token = h.session.liveliness().declare_token(f"kust/{h.run_id}/alive/screener/w1")
     alive = h.collect_alive()
-    assert alive.wait_for(lambda it: "w1" in alive_ids(it))
+    assert alive.wait_for(lambda it: "w1" in h.alive_ids(it))
     tasks_seen = h.collect(f"kust/{h.run_id}/tasks/*")
     finished = h.collect(f"kust/{h.run_id}/finished")
     stages = h.collect(f"kust/{h.run_id}/stages/*")
@@ -123,7 +122,7 @@ def test_task_of_a_vanished_worker_is_reissued(harness):
     p = _start(h)
     token = h.session.liveliness().declare_token(f"kust/{h.run_id}/alive/screener/wdead")
     alive = h.collect_alive()
-    assert alive.wait_for(lambda it: "wdead" in alive_ids(it))
+    assert alive.wait_for(lambda it: "wdead" in h.alive_ids(it))
     lost = h.request("wdead").task
     token.undeclare()
     deadline = time.monotonic() + 30
@@ -134,7 +133,7 @@ def test_task_of_a_vanished_worker_is_reissued(harness):
             break
     else:
         raise AssertionError(f"task {lost.task_id} was not re-issued\n{p.log}")
-    assert "re-queued" in p.log or p.proc.poll() is None
+    assert p.wait_log(lambda log: "re-queued" in log), p.log
 
 
 def test_expired_lease_is_reissued(harness):
@@ -151,7 +150,7 @@ def test_expired_lease_is_reissued(harness):
         if len(seen) == 2:
             break
     assert seen == {a.task_id: 2, b.task_id: 2}, p.log
-    assert "expired" in p.log
+    assert p.wait_log(lambda log: "expired" in log), p.log
 
 
 def test_malformed_messages_are_rejected_logged_and_survived(harness):
@@ -179,7 +178,7 @@ def test_malformed_messages_are_rejected_logged_and_survived(harness):
     assert {r.key for r in rej} >= {f"kust/{h.run_id}/results/w1", f"kust/{h.run_id}/failures/w1", f"kust/{h.run_id}/work/screener"}
     assert all(r.node_id == "coordinator" and r.error for r in rej)
     assert any("worker_id" in r.error for r in rej)
-    assert p.log.count("rejected") >= 7
+    assert p.wait_log(lambda log: log.count("rejected") >= 7), p.log
     # still working: the bad result did not complete the task, the good one does
     assert p.proc.poll() is None
     pub.put(M.encode(good))
@@ -192,9 +191,9 @@ def test_sigterm_is_a_clean_shutdown(harness):
     p = _start(h)
     finished = h.collect(f"kust/{h.run_id}/finished")
     alive = h.collect_alive()
-    assert alive.wait_for(lambda it: "coordinator" in alive_ids(it))
+    assert alive.wait_for(lambda it: "coordinator" in h.alive_ids(it))
     p.signal(signal.SIGTERM)
     assert p.wait(20) == 0, p.log
     assert finished.wait_for(lambda it: len(it) == 1, 5)
     assert finished.decoded(M.RunFinished)[0].status == "stopped"
-    assert "signal SIGTERM" in p.log
+    assert p.wait_log(lambda log: "signal SIGTERM" in log), p.log
