@@ -112,25 +112,25 @@ class Coordinator:
             return None
         if req.header.run_id != node.cfg.run_id:
             self.log.warning("work request from %s for run %r answered wrong_run", req.worker_id, req.header.run_id)
-            return node.make(M.WorkReply, req.id, status="wrong_run")
+            return node.make_query(M.WorkReply, req.id, status="wrong_run")
         role_in_key = key.rsplit("/", 1)[-1]
         if req.role != role_in_key or req.header.sender != req.worker_id:
             node.reject(key, payload, f"WorkRequest: role {req.role!r} / worker {req.worker_id!r} do not match key role {role_in_key!r} / sender {req.header.sender!r}")
             return None
         if self.phase in ("finished",):
-            return node.make(M.WorkReply, req.id, status="run_over")
+            return node.make_query(M.WorkReply, req.id, status="run_over")
         if self.phase != "running" or req.role != "screener":
-            return node.make(M.WorkReply, req.id, status="none_yet", retry_after_s=self.retry_after_s)
+            return node.make_query(M.WorkReply, req.id, status="none_yet", retry_after_s=self.retry_after_s)
         a = self.queue.assign(req.worker_id, time.monotonic())
         if a is None:
-            return node.make(M.WorkReply, req.id, status="none_yet", retry_after_s=self.retry_after_s)
+            return node.make_query(M.WorkReply, req.id, status="none_yet", retry_after_s=self.retry_after_s)
         task = node.make(M.Task, req.id, task_id=a.task_id, kind=a.kind, stage=a.stage, attempt=a.attempt,
                          worker_id=a.worker_id, lease_s=a.lease_s, params=a.params)
         node.publish(task)  # the assignment is on record before the worker has it
         self.assigned_msg[a.task_id] = task.id
         if a.attempt > 1:
             self.log.info("re-issued %s (attempt %d) to %s", a.task_id, a.attempt, a.worker_id)
-        return node.make(M.WorkReply, req.id, status="task", task=task)
+        return node.make_query(M.WorkReply, req.id, status="task", task=task)
 
     def on_result(self, sample) -> None:
         msg = self.node.decode_sample(sample, M.TaskResult)

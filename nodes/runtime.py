@@ -225,6 +225,10 @@ def wait_until(predicate, timeout: float, stop: threading.Event | None = None, p
         time.sleep(poll_s)
 
 
+QUERY_SEQ_BASE = 2**40
+"""First sequence number of a node's query traffic (WorkRequest payloads, WorkReply replies)."""
+
+
 class Node:
     """What every kust role shares: the session, a sequencer for headers, publishers with BLOCK
     congestion control (one per key, created on first use), the liveliness token, NodeStatus heartbeats
@@ -240,6 +244,7 @@ class Node:
         self.stop = stop or threading.Event()
         self.log = logging.getLogger(f"kust.{cfg.role}")
         self.seq = messages.Sequencer(cfg.run_id, cfg.node_id)
+        self.qseq = messages.Sequencer(cfg.run_id, cfg.node_id, start=QUERY_SEQ_BASE)
         self.session = session if session is not None else open_session(cfg)
         self.inbox = Inbox()
         self.started = time.monotonic()
@@ -277,7 +282,14 @@ class Node:
         return wait_until(lambda: pub.matching_status.matching, timeout, self.stop)
 
     def make(self, cls, parent_id: str = "", **fields_):
+        """A message to publish (its header from the published sequence)."""
         return cls(header=self.seq.header(parent_id), **fields_)
+
+    def make_query(self, cls, parent_id: str = "", **fields_):
+        """A query payload or reply (never published, never recorded): its header comes from the
+        separate range at QUERY_SEQ_BASE, so the published sequence 0, 1, 2, ... has no holes and a
+        recording can show that nothing a node published was lost."""
+        return cls(header=self.qseq.header(parent_id), **fields_)
 
     def publish(self, msg) -> str:
         """Encode and publish a message on its own key (BLOCK); returns the key."""

@@ -56,7 +56,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
                     log.info("run finished: leaving")
                     break
                 continue
-            req = node.make(M.WorkRequest, worker_id=cfg.node_id, role=role)
+            req = node.make_query(M.WorkRequest, worker_id=cfg.node_id, role=role)
             reply = None
             for r in node.session.get(work_key, payload=M.encode(req), timeout=query_timeout):
                 if r.ok is None:
