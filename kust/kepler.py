@@ -394,10 +394,14 @@ class KeplerResult:
         return f"{bad} of {self.status.size} failed: " + "; ".join(STATUS_MESSAGES[c] for c in codes)
 
 
-def _own(a):
-    """A C-contiguous, writable float64 array (a read-only broadcast view would cost the kernels a second
-    compiled specialisation)."""
-    return np.require(a, dtype=np.float64, requirements=("C", "W"))
+def _own(a, shape):
+    """``a`` as a C-contiguous, writable float64 array of ``shape`` (broadcast and copied only when needed;
+    a read-only or strided view would cost the kernels a second compiled specialisation)."""
+    if a.shape == shape and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    out = np.empty(shape)
+    out[...] = a
+    return out
 
 
 def _as_states(r, v, dt):
@@ -417,9 +421,9 @@ def _as_states(r, v, dt):
     if len(sizes) > 1:
         raise ValueError(f"expected r, v, dt with a common n (or 1), got r {r.shape}, v {v.shape}, dt {dt.shape}")
     n = sizes.pop() if sizes else 1
-    r = _own(np.broadcast_to(r.reshape(-1, 3), (n, 3)))
-    v = _own(np.broadcast_to(v.reshape(-1, 3), (n, 3)))
-    dt = _own(np.broadcast_to(dt.reshape(-1), (n,)))
+    r = _own(r.reshape(-1, 3), (n, 3))
+    v = _own(v.reshape(-1, 3), (n, 3))
+    dt = _own(dt.reshape(-1), (n,))
     return r, v, dt
 
 

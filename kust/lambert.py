@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit, prange
@@ -61,8 +62,10 @@ MAX_ITER_TMIN = 20
 """Iteration caps (Householder zero-rev / multi-rev, Halley for T_min)."""
 PARALLEL_THRESHOLD = 2000
 """Batches with at least this many problems use all cores (numba prange); smaller ones run serially."""
-BATTIN_BAND = 0.01
-"""|x - 1| below this uses Battin's series for T(x) (zero revolutions)."""
+BATTIN_BAND = 0.1
+"""|x - 1| below this uses Battin's series for T(x) (zero revolutions): Lancaster's form loses digits to
+cancellation towards the parabola (~2e-13 relative at |x - 1| = 0.01, 4e-14 at 0.1) where the series
+stays at ~1e-14 (checked against extended precision)."""
 
 
 @njit(cache=True)
@@ -90,14 +93,10 @@ def _tof(x, lam, m):
         s1 = 0.5 * (1.0 - lam - x * eta)
         q = 4.0 / 3.0 * _hyp2f1b(s1)
         return 0.5 * (eta * eta * eta * q + 4.0 * lam * eta)
-    if omx2 > 0.0:  # ellipse
-        c = x * y + lam * omx2
-        if c > 1.0:
-            c = 1.0
-        elif c < -1.0:
-            c = -1.0
-        psi = math.acos(c)
-        return ((psi + m * math.pi) / math.sqrt(omx2) - x + lam * y) / omx2
+    if omx2 > 0.0:  # ellipse: cos psi = x y + lambda (1 - x^2), sin psi = (y - x lambda) sqrt(1 - x^2)
+        sq = math.sqrt(omx2)
+        psi = math.atan2((y - x * lam) * sq, x * y + lam * omx2)
+        return ((psi + m * math.pi) / sq - x + lam * y) / omx2
     # hyperbola
     sq = math.sqrt(-omx2)
     psi = math.asinh((y - x * lam) * sq)
@@ -374,10 +373,14 @@ class LambertResult:
         return "; ".join(f"{k} {STATUS_MESSAGES[c]}" for c, k in sorted(counts.items()))
 
 
-def _own(a):
-    """A C-contiguous, writable float64 array (a read-only broadcast view would cost the kernels a second
-    compiled specialisation)."""
-    return np.require(a, dtype=np.float64, requirements=("C", "W"))
+def _own(a, shape):
+    """``a`` as a C-contiguous, writable float64 array of ``shape`` (broadcast and copied only when needed;
+    a read-only or strided view would cost the kernels a second compiled specialisation)."""
+    if a.shape == shape and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    out = np.empty(shape)
+    out[...] = a
+    return out
 
 
 def _as_problems(r1, r2, tof):
@@ -394,10 +397,17 @@ def _as_problems(r1, r2, tof):
     if len(sizes) > 1:
         raise ValueError(f"expected r1, r2, tof with a common n (or 1), got r1 {r1.shape}, r2 {r2.shape}, tof {tof.shape}")
     n = sizes.pop() if sizes else 1
-    r1 = _own(np.broadcast_to(r1.reshape(-1, 3), (n, 3)))
-    r2 = _own(np.broadcast_to(r2.reshape(-1, 3), (n, 3)))
-    tof = _own(np.broadcast_to(tof.reshape(-1), (n,)))
+    r1 = _own(r1.reshape(-1, 3), (n, 3))
+    r2 = _own(r2.reshape(-1, 3), (n, 3))
+    tof = _own(tof.reshape(-1), (n,))
     return r1, r2, tof
+
+
+@lru_cache(maxsize=64)
+def _revs(max_revs):
+    revs = np.concatenate([[0], np.repeat(np.arange(1, max_revs + 1), 2)]).astype(np.int64)
+    revs.flags.writeable = False
+    return revs
 
 
 def izzo2015(r1, r2, tof, mu, max_revs=0, prograde=True, parallel=None) -> LambertResult:
@@ -424,8 +434,7 @@ def izzo2015(r1, r2, tof, mu, max_revs=0, prograde=True, parallel=None) -> Lambe
     status = np.empty((n, ncol), dtype=np.int64)
     iters = np.empty((n, ncol), dtype=np.int64)
     izzo2015_kernel(r1, r2, tof, mu, max_revs, bool(prograde), v1, v2, status, iters, parallel)
-    revs = np.concatenate([[0], np.repeat(np.arange(1, max_revs + 1), 2)]).astype(np.int64)
-    return LambertResult(v1, v2, status == OK, status, iters, revs)
+    return LambertResult(v1, v2, status == OK, status, iters, _revs(max_revs))
 
 
 @dataclass(frozen=True)
