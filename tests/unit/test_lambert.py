@@ -221,6 +221,59 @@ def test_multi_rev_all_solutions_reach_r2_with_the_right_revolution_count():
     assert res.iterations[res.ok].max() <= 25
 
 
+def _izzo_x(r1, r2, v1, tof):
+    """Izzo's x of an elliptic transfer rebuilt from its orbit alone (Lagrange's form):
+    x = cos(alpha / 2), alpha = dE + beta, sin(beta / 2) = +-sqrt((s - c) / 2a) (minus the long way)."""
+    el1 = state_to_elements(r1, v1, MU)
+    a, e = el1["a"], el1["e"]
+    ecc = lambda nu: 2 * np.arctan2(np.sqrt(1 - e) * np.sin(nu / 2), np.sqrt(1 + e) * np.cos(nu / 2))
+    el2 = state_to_elements(*kepler.propagate(r1, v1, tof, MU), MU)
+    de = np.mod(ecc(el2["nu"]) - ecc(el1["nu"]), 2 * np.pi)
+    r1n, r2n = np.linalg.norm(r1, axis=1), np.linalg.norm(r2, axis=1)
+    c = np.linalg.norm(r2 - r1, axis=1)
+    s = 0.5 * (r1n + r2n + c)
+    long_way = np.einsum("ij,ij->i", np.cross(r1, r2), np.cross(r1, v1)) < 0
+    beta = 2 * np.arcsin(np.sqrt((s - c) / (2 * a))) * np.where(long_way, -1, 1)
+    return np.cos((de + beta) / 2), a, s
+
+
+def test_multi_rev_branch_order_left_has_the_smaller_x():
+    """Columns 2M-1 / 2M are the left / right branch: x (rebuilt from each orbit) is smaller on the left."""
+    rng = np.random.default_rng(27)
+    r1, r2, tof = random_problems(rng, 1500, (400.0, 700.0), flat=True)
+    res = lambert.izzo2015(r1, r2, tof, MU, max_revs=2)
+    for j in (1, 3):
+        m = res.ok[:, j]
+        assert m.sum() > 200
+        xl, a, s = _izzo_x(r1[m], r2[m], res.v1[m, j], tof[m])
+        xr, _, _ = _izzo_x(r1[m], r2[m], res.v1[m, j + 1], tof[m])
+        np.testing.assert_allclose(a, s / 2 / (1 - xl**2), rtol=1e-9)  # the rebuilt x is Izzo's x
+        assert np.all(xl < xr) and np.all(np.abs(xl) < 1) and np.all(np.abs(xr) < 1)
+
+
+@pytest.mark.skipif(np.finfo(np.longdouble).eps > 1e-18, reason="needs x87 extended precision as the reference")
+def test_time_of_flight_function_accurate_across_the_battin_switch():
+    """T(x) near the parabola (Battin's series inside BATTIN_BAND, Lancaster's form outside) against
+    Lancaster's form in extended precision, on both sides of the switch."""
+    ld = np.longdouble
+    rng = np.random.default_rng(32)
+    worst = 0.0
+    for _ in range(3000):
+        lam = rng.uniform(-1.0, 0.95)
+        x = 1.0 + rng.choice([0.02, 0.05, 0.099, 0.101, 0.2]) * rng.choice([-1.0, 1.0])
+        xl, ll = ld(x), ld(lam)
+        omx2 = 1 - xl * xl
+        y = np.sqrt(1 - ll * ll * omx2)
+        if omx2 > 0:
+            psi = np.arctan2((y - xl * ll) * np.sqrt(omx2), xl * y + ll * omx2)
+            ref = (psi / np.sqrt(omx2) - xl + ll * y) / omx2
+        else:
+            sq = np.sqrt(-omx2)
+            ref = (np.arcsinh((y - xl * ll) * sq) / sq - xl + ll * y) / omx2
+        worst = max(worst, float(abs(ld(lambert._tof(x, lam, 0)) - ref) / ref))
+    assert worst < 1e-13
+
+
 def test_multi_rev_too_short_tof_has_no_solution_status():
     """tof below T_min(N) for N revolutions: NO_SOLUTION for those columns, the others still solve."""
     r1 = np.array([AU, 0.0, 0.0])
