@@ -17,8 +17,8 @@ unreduced anomaly so the secular growth along the orbit is kept.
 
 Low level: ``propagate_kernel(r0, v0, dt, mu, r, v, status, iterations)`` fills preallocated (n, 3) arrays
 and a per-element status (``KEPLER_OK``, ``KEPLER_NOT_CONVERGED``, ``KEPLER_BAD_INPUT``) and never raises.
-Public: ``propagate`` and ``propagate_stm`` validate shapes once and raise ValueError on bad arguments or
-when any element fails (use ``propagate_batch`` for a status array instead).
+Public: ``propagate`` and ``propagate_stm`` validate shapes once and raise ValueError on bad arguments;
+rows that fail come back as NaN (``propagate_batch`` returns the status array with the reasons).
 """
 
 from __future__ import annotations
@@ -459,27 +459,20 @@ def propagate_batch(r, v, dt, mu, stm=False, parallel=None) -> KeplerResult:
     return KeplerResult(rr, vv, phi, status, iterations)
 
 
-def _raise_on_failure(res: KeplerResult):
-    if np.any(res.status != KEPLER_OK):
-        k = int(np.flatnonzero(res.status != KEPLER_OK)[0])
-        raise ValueError(f"expected propagable states, got {res.message} (first at index {k})")
-
-
 def propagate(r, v, dt, mu):
     """Kepler-propagate states ``(r, v)`` by ``dt`` seconds under gravitational parameter ``mu``.
 
     r, v: arrays (n, 3) or (3,) in km, km/s; dt: scalar or (n,) in s (negative propagates backwards);
-    mu in km^3/s^2. Returns ``(r, v)``, arrays (n, 3). Raises ValueError on bad shapes, mu <= 0,
-    non-finite input or (practically never) non-convergence; ``propagate_batch`` returns statuses instead.
+    mu in km^3/s^2; rows broadcast. Returns ``(r, v)``, arrays (n, 3). Raises ValueError on bad shapes or
+    mu <= 0. A row that cannot be propagated (non-finite input, r = 0, or - practically never -
+    non-convergence) comes back as NaN, like numpy arithmetic; ``propagate_batch`` says why (``status``).
     """
     res = propagate_batch(r, v, dt, mu)
-    _raise_on_failure(res)
     return res.r, res.v
 
 
 def propagate_stm(r, v, dt, mu):
     """As ``propagate``, also returning the state-transition matrices: ``(r, v, stm)`` with stm (n, 6, 6),
-    stm[k] = d(r_k(t), v_k(t)) / d(r_k(0), v_k(0))."""
+    stm[k] = d(r_k(t), v_k(t)) / d(r_k(0), v_k(0)) (NaN for rows that failed)."""
     res = propagate_batch(r, v, dt, mu, stm=True)
-    _raise_on_failure(res)
     return res.r, res.v, res.stm

@@ -1,6 +1,9 @@
 """Kepler propagation by universal variables: invariants, closed forms, round trips, STM, statuses."""
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -240,8 +243,30 @@ def test_per_element_failures_are_statuses_not_exceptions():
     assert res.status.tolist() == [kepler.KEPLER_OK, kepler.KEPLER_BAD_INPUT, kepler.KEPLER_BAD_INPUT, kepler.KEPLER_BAD_INPUT]
     assert np.all(np.isfinite(res.r[0])) and np.all(np.isnan(res.r[1:]))
     assert "3 of 4 failed" in res.message
-    with pytest.raises(ValueError, match="expected propagable states"):
-        kepler.propagate(r0, v0, dt, MU)
+    r, v = kepler.propagate(r0, v0, dt, MU)  # the plain wrapper: NaN rows, no exception
+    np.testing.assert_array_equal(r, res.r)
+    assert np.all(np.isnan(v[1:])) and np.all(np.isfinite(v[0]))
+    _, _, phi = kepler.propagate_stm(r0, v0, dt, MU)
+    assert np.all(np.isnan(phi[1:])) and np.all(np.isfinite(phi[0]))
+
+
+def test_runs_without_jit_and_matches_compiled():
+    code = (
+        "import numpy as np\n"
+        "from kust import kepler\n"
+        "r = np.array([[1.5e8, 1e7, 0.0], [1.2e8, 3e7, 1e6]]); v = np.array([[1.0, 29.0, 0.5], [-5.0, 40.0, 2.0]])\n"
+        "out = kepler.propagate_stm(r, v, np.array([3e7, -2e7]), 1.32712440018e11)\n"
+        "print(repr([o.tolist() for o in out]))\n"
+    )
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    got = [np.array(o) for o in eval(out.stdout)]
+    r = np.array([[1.5e8, 1e7, 0.0], [1.2e8, 3e7, 1e6]])
+    v = np.array([[1.0, 29.0, 0.5], [-5.0, 40.0, 2.0]])
+    want = kepler.propagate_stm(r, v, np.array([3e7, -2e7]), MU)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12 * np.abs(w).max())
 
 
 @pytest.mark.parametrize(
