@@ -274,6 +274,36 @@ def test_time_of_flight_function_accurate_across_the_battin_switch():
     assert worst < 1e-13
 
 
+@pytest.mark.parametrize("revs", [1, 2])
+def test_multi_rev_at_the_minimum_time_of_flight(revs):
+    """Just below T_min(M): NO_SOLUTION; just above: both branches, distinct and accurate. T_min is the
+    minimum of T(x) over a dense scan."""
+    rng = np.random.default_rng(33)
+    r1, r2, _ = random_problems(rng, 200, (1.0, 2.0), flat=True)
+    r1n, r2n = np.linalg.norm(r1, axis=1), np.linalg.norm(r2, axis=1)
+    c = np.linalg.norm(r2 - r1, axis=1)
+    s = 0.5 * (r1n + r2n + c)
+    lam = np.sqrt(1 - c / s) * np.where(np.cross(r1, r2)[:, 2] < 0, -1, 1)
+    t_min = np.empty(200)
+    grid = np.linspace(-0.999, 0.999, 4001)
+    for k, lk in enumerate(lam):
+        t_min[k] = lambert._tmin(lk, revs, math.acos(lk) + lk * math.sqrt(1 - lk * lk))[1]
+        scan = min(lambert._tof(x, lk, revs) for x in grid[::8])
+        assert t_min[k] <= scan * (1 + 1e-12) and t_min[k] >= scan * (1 - 1e-3)
+    tof_min = t_min / np.sqrt(2 * MU / s**3)
+    cols = [2 * revs - 1, 2 * revs]
+    below = lambert.izzo2015(r1, r2, tof_min * (1 - 1e-7), MU, max_revs=revs)
+    assert np.all(below.status[:, cols] == lambert.NO_SOLUTION) and below.ok[:, 0].all()
+    for f in (1 + 1e-9, 1 + 1e-6, 1 + 1e-3):
+        res = lambert.izzo2015(r1, r2, tof_min * f, MU, max_revs=revs)
+        assert res.ok.all()
+        for j in cols:
+            err, _ = reach_error(r1, r2, res.v1[:, j], tof_min * f)
+            assert err.max() < 1e-10
+        assert np.all(np.linalg.norm(res.v1[:, cols[0]] - res.v1[:, cols[1]], axis=1) > 1e-5)
+        assert res.iterations[:, cols].max() <= 12
+
+
 def test_multi_rev_too_short_tof_has_no_solution_status():
     """tof below T_min(N) for N revolutions: NO_SOLUTION for those columns, the others still solve."""
     r1 = np.array([AU, 0.0, 0.0])
