@@ -293,6 +293,7 @@ class RunRecorder:
         if self._closed:
             return
         self._closed = True
+        self.flush()  # the last chunk first: in the file, the counts come after every message they count
         data = self.counts_metadata()
         for k, v in (metadata or {}).items():
             data[str(k)] = v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
