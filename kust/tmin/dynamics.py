@@ -41,7 +41,7 @@ MODE_OM, MODE_TMIN = 0, 1
 # ephemeris interpolation and perturbing accelerations
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ephem_eval(eph, b, t, t0, h):
     """Cubic Hermite interpolation of body b at (complex) time t: position and its time derivative."""
     n = eph.shape[1]
@@ -74,7 +74,7 @@ def ephem_eval(eph, b, t, t0, h):
     return pos, vel
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def accel_dual(rv, rd, tv, td, par, eph):
     """Perturbing acceleration a(r, t) in complex-dual arithmetic: returns (a, da) for the direction (rd, td).
 
@@ -127,7 +127,7 @@ def accel_dual(rv, rd, tv, td, par, eph):
     return av, ad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def accel_jacobian(rv, tv, par, eph):
     """a(r, t), da/dr (3x3) and da/dt by four dual passes of ``accel_dual``."""
     G = np.zeros((3, 3), dtype=np.complex128)
@@ -147,7 +147,7 @@ def accel_jacobian(rv, tv, par, eph):
 # MEE geometry
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mee_position(p, ex, ey, ix, iy, L):
     """Cartesian position from MEE (Walker-Ireland-Owens)."""
     cl = cmath.cos(L)
@@ -167,7 +167,7 @@ def mee_position(p, ex, ey, ix, iy, L):
 # Hamiltonian in dual arithmetic
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def ham_dual(y, yd, K, sp, a0, G, at, par):
     """H and its derivative along the direction yd (K not varied).
 
@@ -288,21 +288,21 @@ def ham_dual(y, yd, K, sp, a0, G, at, par):
     return H, Hd
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def perturbation_at(y, K, par, eph):
     """(a0, G, at) at the state y (Cartesian perturbing acceleration and its derivatives), unscaled."""
     r = mee_position(y[0], y[1], y[2], y[3], y[4], K + y[5])
     return accel_jacobian(r, y[7], par, eph)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hamiltonian(y, K, sp, par, eph):
     a0, G, at = perturbation_at(y, K, par, eph)
     yd = np.zeros(NY, dtype=np.complex128)
     return ham_dual(y, yd, K, sp, a0, G, at, par)[0]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(y, K, sp, par, eph, out):
     """dy/dK of the canonical system (10): explicit dynamics with the optimal control, dual-pass costates."""
     mu = par[0]
@@ -388,14 +388,14 @@ _E5 = np.ascontiguousarray(_dc.E5)
 NSTAGE = _dc.N_STAGES
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _srhs(y, s, Kf, sp, par, eph, out):
     rhs(y, Kf * s, sp, par, eph, out)
     for i in range(NY):
         out[i] *= Kf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     """Integrate the canonical system from K = 0 to K = Kf (complex allowed).
 
@@ -489,7 +489,7 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     return y, nacc, nrej, status
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def shoot_batch(Y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, Yf, H0, Hf, info):
     """Integrate ncol copies (rows of Y0 with their own Kf and perturbation scale) in parallel.
 

@@ -409,10 +409,10 @@ def _count_newton(hist):
     return sum(1 for h in hist if h.iteration > 0)
 
 
-def _leg_result(shooter: Shooter, z, status, message, hist, n_path):
+def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     prob = shooter.prob
     sc = shooter.sc
-    F, Yf, _, _ = shooter.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([1.0 + 0j]))
+    F, Yf, _, _ = shooter.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([complex(sp)]))
     Y0, Kf, L0, Lf = shooter._initial(np.asarray(z, dtype=complex)[None, :])
     y0, yf = Y0[0].real, Yf[0].real
     dL = float((Lf - L0)[0].real)
@@ -427,12 +427,12 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path):
     )
 
 
-def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11):
+def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11, max_steps=400000):
     """Energy-optimal (OM) solution of a leg: residual homotopy from the ballistic arc z = 0 with the
     perturbations off, then (if sp > 0) continuation of the perturbation scale 0 -> sp.
     Returns (shooter, z, converged, message, n_path_steps)."""
     hist = history if history is not None else []
-    sh = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol))
+    sh = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol, max_steps=max_steps))
     z0 = np.zeros(8)
     z0[-1] = leg.Lf - leg.L0
     if leg.time_mode == "free_t0":
@@ -446,19 +446,19 @@ def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11):
     return sh, z, conv, msg, n
 
 
-def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11) -> LegResult:
+def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000) -> LegResult:
     """T_min of a leg with fixed angular range: OM first (``solve_om``), then the Tmin problem by the
     residual homotopy from the OM-based guess (``tmin_guess_from_om``)."""
     hist = []
-    sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol)
-    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
+    sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol, max_steps=max_steps)
+    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol, max_steps=max_steps))
     if not conv:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
-        return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n)
+        return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n, sp)
     zt, _ = tmin_guess_from_om(sh_om, z_om)
     z, conv, n2, msg = continuation(sh, zt, sp0=sp, sp1=sp, stage="tmin", history=hist)
-    return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2)
+    return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2, sp)
 
 
 def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, max_iter=30):
@@ -488,5 +488,5 @@ def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, r
         else:
             dlam *= 0.5
             if dlam < 1e-3:
-                return _leg_result(sh, z, 3, f"fixed-thrust continuation stalled at T = {T:.6g} N", hist, n)
-    return _leg_result(sh, z, 0, "converged", hist, n)
+                return _leg_result(sh, z, 3, f"fixed-thrust continuation stalled at T = {T:.6g} N", hist, n, sp)
+    return _leg_result(sh, z, 0, "converged", hist, n, sp)
