@@ -12,8 +12,8 @@ M-revolution solution. Velocities follow from eq. 21.
 Units are the caller's (kust: km, s, km^3/s^2 -> km/s). Results:
 
 - column 0: the zero-revolution solution; columns 2M-1 and 2M (M = 1..max_revs): the M-revolution
-  solutions on the left branch (smaller x, the lower-energy side towards x = -1) and the right branch
-  (larger x).
+  solutions on the left branch (the smaller x, i.e. the larger Lagrange angle alpha = 2 acos x) and the
+  right branch (the larger x) of T(x) about its minimum; pykep orders them the same way.
 - ``status`` per problem and column: ``OK`` (0), ``NO_SOLUTION`` (1: tof too short for that many
   revolutions), ``NOT_CONVERGED`` (2), ``DEGENERATE`` (3: r1 and r2 collinear, the transfer plane is
   undefined — 0 or 180 degrees within ``DEGENERATE_SIN``), ``BAD_TOF`` (4: tof <= 0 or not finite),
@@ -124,7 +124,7 @@ def _householder(t_star, x0, lam, m, tol, max_iter):
     x = x0
     for it in range(1, max_iter + 1):
         t = _tof(x, lam, m)
-        if abs(1.0 - x * x) < 1e-9:
+        if abs(x - 1.0) < 1e-9:
             # eq. 22 is 0/0 at the parabola x = 1: take the derivatives a little inside the ellipse
             # (a relative error of ~1e-6 in them only slows the last step)
             xe = x - 1e-6
