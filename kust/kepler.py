@@ -17,8 +17,9 @@ unreduced anomaly so the secular growth along the orbit is kept.
 
 Low level: ``propagate_kernel(r0, v0, dt, mu, r, v, status, iterations)`` fills preallocated (n, 3) arrays
 and a per-element status (``KEPLER_OK``, ``KEPLER_NOT_CONVERGED``, ``KEPLER_BAD_INPUT``) and never raises.
-Public: ``propagate`` and ``propagate_stm`` validate shapes once and raise ValueError on bad arguments;
-rows that fail come back as NaN (``propagate_batch`` returns the status array with the reasons).
+Public: ``propagate``, ``propagate_stm`` and ``propagate_grid`` (every state at every time step) validate
+shapes once and raise ValueError on bad arguments; rows that fail come back as NaN (``propagate_batch``
+returns the status array with the reasons).
 """
 
 from __future__ import annotations
@@ -476,3 +477,17 @@ def propagate_stm(r, v, dt, mu):
     stm[k] = d(r_k(t), v_k(t)) / d(r_k(0), v_k(0)) (NaN for rows that failed)."""
     res = propagate_batch(r, v, dt, mu, stm=True)
     return res.r, res.v, res.stm
+
+
+def propagate_grid(r, v, dts, mu):
+    """Every state at every time step: r, v (n, 3) or (3,); dts (m,) s. Returns ``(r, v)`` of shape
+    (n, m, 3), row k column j being state k propagated by dts[j] (NaN where it failed), e.g. sampling
+    trajectories for a proximity search."""
+    r0, v0, _ = _as_states(r, v, 0.0)
+    dts = np.asarray(dts, dtype=np.float64)
+    if dts.ndim != 1:
+        raise ValueError(f"expected dts of shape (m,), got {dts.shape}")
+    n, m = r0.shape[0], dts.shape[0]
+    res = propagate_batch(np.repeat(r0, m, axis=0), np.repeat(v0, m, axis=0), np.tile(dts, n), mu)
+    return res.r.reshape(n, m, 3), res.v.reshape(n, m, 3)
+

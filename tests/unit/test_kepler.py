@@ -172,6 +172,22 @@ def test_single_state_many_times_broadcasts_and_matches_loop():
     np.testing.assert_array_equal(r[20], r0)  # dt = 0 is the identity
 
 
+def test_grid_of_states_and_time_steps():
+    rng = np.random.default_rng(18)
+    el, m0 = random_ellipses(rng, 7)
+    r0, v0 = elements_to_state(el, m0, MU)
+    dts = np.linspace(0.0, 120.0, 13) * DAY
+    r, v = kepler.propagate_grid(r0, v0, dts, MU)
+    assert r.shape == (7, 13, 3) and v.shape == (7, 13, 3)
+    for k in (0, 3, 6):
+        rk, vk = kepler.propagate(r0[k], v0[k], dts, MU)
+        np.testing.assert_array_equal(r[k], rk)
+        np.testing.assert_array_equal(v[k], vk)
+    np.testing.assert_array_equal(r[:, 0], r0)
+    with pytest.raises(ValueError, match="expected dts of shape"):
+        kepler.propagate_grid(r0, v0, np.ones((2, 2)), MU)
+
+
 def test_serial_and_parallel_kernels_agree_bitwise():
     rng = np.random.default_rng(16)
     el, m0 = random_ellipses(rng, 5000)
