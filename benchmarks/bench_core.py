@@ -171,6 +171,8 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=7, help="timed repetitions, median reported (default 7)")
     ap.add_argument("--pykep-python", default=os.environ.get("KUST_PYKEP_PYTHON"), help="interpreter with pykep 3")
     ap.add_argument("--no-compile", action="store_true", help="skip the cold/warm compile measurement")
+    ap.add_argument("--contention", action="store_true",
+                    help="also time 2000- and n-problem Lambert batches while one busy process competes for the cores")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--pykep-worker", nargs=2, metavar=("IN", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -240,6 +242,21 @@ def main(argv=None):
           f"iterations mean {sres.iterations.mean():.2f} max {sres.iterations.max()}")
     print(f"  multi-rev: {ok.sum()} solutions (per column {ok.sum(axis=0).tolist()}), reach {reach_m:.2e}, "
           f"max iterations {mres.iterations[ok].max()}")
+
+    if args.contention:
+        print(f"Contended cores (one busy process alongside; OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}):")
+        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            time.sleep(0.3)
+            for m in sorted({min(2000, n), n}):
+                for par in (False, True):
+                    med, mn = timeit(lambda: lambert.izzo2015(P["r1"][:m], P["r2"][:m], P["tof"][:m], MU_SUN, parallel=par), rep)
+                    label = f"contended lambert {m} single-rev, {'parallel' if par else 'serial'}"
+                    R[label] = {"median_us": med / m * 1e6, "min_us": mn / m * 1e6, "per": "solve"}
+                    print(f"  {label:<44s} {med / m * 1e6:8.3f} us/solve  (min {mn / m * 1e6:.3f})")
+        finally:
+            hog.kill()
+            hog.wait()
 
     print("Ephemerides via kust.bodies (owned elsewhere; measured only): all 1436 asteroids at one epoch")
     ast = bodies.load_gtoc4()
