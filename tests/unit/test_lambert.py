@@ -190,11 +190,12 @@ def _revolutions(r1, v1, tof):
     return (n * tof - np.mod(m2 - m1, 2 * np.pi)) / (2 * np.pi)
 
 
-def test_multi_rev_all_solutions_reach_r2_with_the_right_revolution_count():
+@pytest.mark.parametrize("prograde", [True, False])
+def test_multi_rev_all_solutions_reach_r2_with_the_right_revolution_count(prograde):
     rng = np.random.default_rng(26)
     n = 3000
     r1, r2, tof = random_problems(rng, n, (300.0, 700.0), flat=True)
-    res = lambert.izzo2015(r1, r2, tof, MU, max_revs=2)
+    res = lambert.izzo2015(r1, r2, tof, MU, max_revs=2, prograde=prograde)
     assert res.v1.shape == (n, 5, 3) and res.ok.shape == (n, 5) and res.status.shape == (n, 5)
     assert res.revs.tolist() == [0, 1, 1, 2, 2]
     assert res.ok[:, 0].all()
@@ -218,7 +219,9 @@ def test_multi_rev_all_solutions_reach_r2_with_the_right_revolution_count():
         m = res.ok[:, j]
         d = np.linalg.norm(res.v1[m, j] - res.v1[m, j + 1], axis=1)
         assert np.median(d) > 0.1
-    assert res.iterations[res.ok].max() <= 25
+    assert res.iterations[res.ok].max() <= 10
+    hz = np.cross(r1[:, None, :], np.nan_to_num(res.v1))[..., 2][res.ok]
+    assert np.all(hz > 0) if prograde else np.all(hz < 0)
 
 
 def _izzo_x(r1, r2, v1, tof):
