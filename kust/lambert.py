@@ -376,6 +376,8 @@ class LambertResult:
 
     @property
     def message(self) -> str:
+        if self.status.size == 0:
+            return "no problems"
         counts = {int(c): int(k) for c, k in zip(*np.unique(self.status, return_counts=True))}
         return "; ".join(f"{k} {STATUS_MESSAGES[c]}" for c, k in sorted(counts.items()))
 
