@@ -221,7 +221,7 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
         v_arr[0, :, :] = np.nan
         ok[0, :] = False
         v_dep[0, 0], v_arr[0, 0], ok[0, 0] = v_launch, vp[0], True
-        if miss > C.GTOC4_POS_TOL_KM:
+        if not miss <= C.GTOC4_POS_TOL_KM:  # NaN: the propagation failed
             violations.append(Violation("flyby_position", f"with the given launch v_inf the first leg misses {evs[0].body} by {miss:.1f} km (> {C.GTOC4_POS_TOL_KM} km)"))
 
     final_cost, cols = chain_dv(v[0], v[-1], v_dep, v_arr, ok, launch_free=not vinf_given)
