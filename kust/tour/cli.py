@@ -16,30 +16,29 @@ def example_tours() -> dict:
     return {Path(p.name).stem: Path(str(p)) for p in folder.iterdir() if p.name.endswith(".json")}
 
 
+def _tour_args(p, out_help, json_help):
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
+    src.add_argument("--example", nargs="?", const="example", metavar="NAME", help="a shipped example tour (default 'example')")
+    p.add_argument("--out", metavar="FILE.json", help=out_help)
+    p.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
+    p.add_argument("--json", action="store_true", help=json_help)
+
+
 def register(parser):
     """Impulsive GTOC4 tours (file format kust.tour/1)."""
     sub = parser.add_subparsers(dest="tour_command", metavar="SUBCOMMAND")
     ev = sub.add_parser("evaluate", help="evaluate a tour impulsively and check every GTOC4 rule",
                         description="Evaluate a tour: Lambert arcs (lowest total dv over revolution counts), dv per event, "
                                     "mass by the rocket equation, totals, and every GTOC4 rule broken. Exit code 1 if any rule is broken.")
-    src = ev.add_mutually_exclusive_group(required=True)
-    src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
-    src.add_argument("--example", nargs="?", const="example", metavar="NAME", help="a shipped example tour (default 'example')")
-    ev.add_argument("--out", metavar="FILE.json", help="write the evaluated tour (with dv, mass, arcs, totals)")
-    ev.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
-    ev.add_argument("--json", action="store_true", help="print the evaluated tour as JSON")
+    _tour_args(ev, "write the evaluated tour (with dv, mass, arcs, totals)", "print the evaluated tour as JSON")
     ev.set_defaults(func=_evaluate)
     op = sub.add_parser("optimize", help="re-time a tour for least total dv (the body sequence fixed)",
                         description="Optimise the launch and event epochs for least total impulse (seed step 3) within the GTOC4 "
                                     "rules, then evaluate the result. Exit code 1 if the result still breaks a rule.")
-    src = op.add_mutually_exclusive_group(required=True)
-    src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
-    src.add_argument("--example", nargs="?", const="example", metavar="NAME", help="a shipped example tour (default 'example')")
-    op.add_argument("--out", metavar="FILE.json", help="write the optimised, evaluated tour")
-    op.add_argument("--max-revs", type=int, default=2, help="most revolutions considered per leg (default 2)")
+    _tour_args(op, "write the optimised, evaluated tour", "print the optimised tour as JSON")
     op.add_argument("--max-shift", type=float, metavar="DAYS", help="bound on how far each epoch may move")
     op.add_argument("--min-leg", type=float, default=1.0, metavar="DAYS", help="shortest leg allowed (default 1 day)")
-    op.add_argument("--json", action="store_true", help="print the optimised tour as JSON")
     op.set_defaults(func=_optimize)
     gr = sub.add_parser("grow", help="grow and prune a bush of tours in this process; write the best tour",
                         description="Grow the bush (seed steps 2-5) from stage-one transfers: each stage adds one asteroid by "
