@@ -36,6 +36,20 @@ I_PP, I_PEX, I_PEY, I_PIX, I_PIY, I_PLK, I_PM, I_PT = range(8, 16)
 I_THR, I_PTHR = 16, 17
 MODE_OM, MODE_TMIN = 0, 1
 
+_SEED_IDX_TMIN = np.array([I_P, I_EX, I_EY, I_IX, I_IY, I_LK, I_M, I_T, I_THR])
+_SEED_IDX_OM = np.array([I_P, I_EX, I_EY, I_IX, I_IY, I_LK, I_T])
+
+
+def _seeds(idx):
+    out = np.zeros((len(idx), NY), dtype=np.complex128)
+    for j, k in enumerate(idx):
+        out[j, k] = 1.0
+    return out
+
+
+_SEEDS_TMIN = _seeds(_SEED_IDX_TMIN)
+_SEEDS_OM = _seeds(_SEED_IDX_OM)
+
 
 # --------------------------------------------------------------------------------------------------
 # ephemeris interpolation and perturbing accelerations
@@ -129,17 +143,53 @@ def accel_dual(rv, rd, tv, td, par, eph):
 
 @njit(cache=True, error_model="numpy")
 def accel_jacobian(rv, tv, par, eph):
-    """a(r, t), da/dr (3x3) and da/dt by four dual passes of ``accel_dual``."""
+    """a(r, t), da/dr (3x3) and da/dt: the dual-number rules of ``accel_dual`` applied to the four seeds
+    (x, y, z, t) at once, the values computed once (vector dual numbers)."""
+    a0 = np.zeros(3, dtype=np.complex128)
     G = np.zeros((3, 3), dtype=np.complex128)
-    zero = np.zeros(3, dtype=np.complex128)
-    a0 = zero
-    for j in range(3):
-        e = np.zeros(3, dtype=np.complex128)
-        e[j] = 1.0
-        a0, dj = accel_dual(rv, e, tv, 0.0 + 0.0j, par, eph)
+    at = np.zeros(3, dtype=np.complex128)
+    nb = int(par[6])
+    for b in range(nb):
+        mub = par[7 + b]
+        pb, vb = ephem_eval(eph, b, tv, par[4], par[5])
+        d0 = pb[0] - rv[0]
+        d1 = pb[1] - rv[1]
+        d2 = pb[2] - rv[2]
+        n2 = d0 * d0 + d1 * d1 + d2 * d2
+        w = 1.0 / (n2 * cmath.sqrt(n2))
+        w5 = 3.0 * w / n2
+        b2 = pb[0] * pb[0] + pb[1] * pb[1] + pb[2] * pb[2]
+        wb = 1.0 / (b2 * cmath.sqrt(b2))
+        wb5 = 3.0 * wb / b2
+        dv = (d0, d1, d2)
+        a0[0] += mub * (d0 * w - pb[0] * wb)
+        a0[1] += mub * (d1 * w - pb[1] * wb)
+        a0[2] += mub * (d2 * w - pb[2] * wb)
+        # r-seeds: dd = -e_j, so da_i/dr_j = mub (-delta_ij w + 3 d_i d_j w/n2)
         for i in range(3):
-            G[i, j] = dj[i]
-    a0, at = accel_dual(rv, zero, tv, 1.0 + 0.0j, par, eph)
+            for j in range(3):
+                G[i, j] += mub * (w5 * dv[i] * dv[j] - (w if i == j else 0.0))
+        # t-seed: dd = v_b, db = v_b
+        dvb = d0 * vb[0] + d1 * vb[1] + d2 * vb[2]
+        bvb = pb[0] * vb[0] + pb[1] * vb[1] + pb[2] * vb[2]
+        for i in range(3):
+            at[i] += mub * (vb[i] * w - w5 * dv[i] * dvb - vb[i] * wb + wb5 * pb[i] * bvb)
+    j2r2 = par[3]
+    if j2r2 != 0.0:
+        x = (rv[0], rv[1], rv[2])
+        r2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
+        f = -1.5 * j2r2 * par[0] / (r2 * r2 * cmath.sqrt(r2))
+        z = x[2]
+        u = 5.0 * z * z / r2
+        cz = (1.0, 1.0, 3.0)
+        for i in range(3):
+            a0[i] += f * (cz[i] - u) * x[i]
+        for j in range(3):
+            r2d = 2.0 * x[j]
+            fd = -2.5 * f / r2 * r2d
+            ud = ((10.0 * z if j == 2 else 0.0) - u * r2d) / r2
+            for i in range(3):
+                G[i, j] += fd * (cz[i] - u) * x[i] - f * ud * x[i] + (f * (cz[i] - u) if i == j else 0.0)
     return a0, G, at
 
 
@@ -168,8 +218,9 @@ def mee_position(p, ex, ey, ix, iy, L):
 
 
 @njit(cache=True, error_model="numpy")
-def ham_dual(y, yd, K, sp, a0, G, at, par):
-    """H and its derivative along the direction yd (K not varied).
+def ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd):
+    """H at y and its derivatives Hd[j] along each seed direction YD[j] (K not varied): one evaluation
+    of the values, then the dual parts of every seed (vector dual numbers). Returns H.
 
     a0, G, at: perturbing acceleration (Cartesian), its r- and t-derivatives at the nominal point;
     sp: scale of the perturbations (homotopy parameter; 1 = full model).
@@ -180,112 +231,126 @@ def ham_dual(y, yd, K, sp, a0, G, at, par):
     c = par[1]
     tmin = par[2] > 0.5
     p, ex, ey, ix, iy, lk, m, t = y[0], y[1], y[2], y[3], y[4], y[5], y[6], y[7]
-    pd, exd, eyd, ixd, iyd, lkd, md, td = yd[0], yd[1], yd[2], yd[3], yd[4], yd[5], yd[6], yd[7]
     pp, pex, pey, pix, piy, plk, pm, pt = y[8], y[9], y[10], y[11], y[12], y[13], y[14], y[15]
-    ppd, pexd, peyd, pixd, piyd, plkd, pmd, ptd = yd[8], yd[9], yd[10], yd[11], yd[12], yd[13], yd[14], yd[15]
-    T, Td = y[16], yd[16]
-
+    T = y[16]
     L = K + lk
-    Ld = lkd
     cl = cmath.cos(L)
     sl = cmath.sin(L)
-    cld = -sl * Ld
-    sld = cl * Ld
     q = 1.0 + ex * cl + ey * sl
-    qd = exd * cl + ex * cld + eyd * sl + ey * sld
     s2 = 1.0 + ix * ix + iy * iy
-    s2d = 2.0 * (ix * ixd + iy * iyd)
     xi = ix * sl - iy * cl
-    xid = ixd * sl + ix * sld - iyd * cl - iy * cld
     sq = cmath.sqrt(p / mu)
-    sqd = 0.5 / sq * pd / mu
     k2 = sq / q
-    k2d = (sqd - k2 * qd) / q
     k1 = p * k2 / q
-    k1d = (pd * k2 + p * k2d - k1 * qd) / q
-
-    # A coefficients
     At = 2.0 * p * pp + ((q + 1.0) * cl + ex) * pex + ((q + 1.0) * sl + ey) * pey
-    Atd = (2.0 * (pd * pp + p * ppd)
-           + (qd * cl + (q + 1.0) * cld + exd) * pex + ((q + 1.0) * cl + ex) * pexd
-           + (qd * sl + (q + 1.0) * sld + eyd) * pey + ((q + 1.0) * sl + ey) * peyd)
     g = sl * pex - cl * pey
-    gd = sld * pex + sl * pexd - cld * pey - cl * peyd
     Ar = q * g
-    Ard = qd * g + q * gd
     w = -ey * pex + ex * pey + plk
-    wd = -eyd * pex - ey * pexd + exd * pey + ex * peyd + plkd
     v = cl * pix + sl * piy
-    vd = cld * pix + cl * pixd + sld * piy + sl * piyd
     An = xi * w + 0.5 * s2 * v
-    And = xid * w + xi * wd + 0.5 * (s2d * v + s2 * vd)
     if tmin:
         An1 = An - 0.5 * xi * T * T
-        An1d = And - 0.5 * (xid * T * T + 2.0 * xi * T * Td)
     else:
         An1 = An
-        An1d = And
-
-    # perturbations: position (dual), RTN frame (dual), projection
     a2 = ix * ix - iy * iy
-    a2d = 2.0 * (ix * ixd - iy * iyd)
     hk2 = 2.0 * ix * iy
-    hk2d = 2.0 * (ixd * iy + ix * iyd)
     er0 = (cl + a2 * cl + hk2 * sl) / s2
     er1 = (sl - a2 * sl + hk2 * cl) / s2
     er2 = 2.0 * xi / s2
-    er0d = (cld + a2d * cl + a2 * cld + hk2d * sl + hk2 * sld - er0 * s2d) / s2
-    er1d = (sld - a2d * sl - a2 * sld + hk2d * cl + hk2 * cld - er1 * s2d) / s2
-    er2d = (2.0 * xid - er2 * s2d) / s2
     et0 = (-sl - a2 * sl + hk2 * cl) / s2
     et1 = (cl - a2 * cl - hk2 * sl) / s2
     et2 = 2.0 * (ix * cl + iy * sl) / s2
-    et0d = (-sld - a2d * sl - a2 * sld + hk2d * cl + hk2 * cld - et0 * s2d) / s2
-    et1d = (cld - a2d * cl - a2 * cld - hk2d * sl - hk2 * sld - et1 * s2d) / s2
-    et2d = (2.0 * (ixd * cl + ix * cld + iyd * sl + iy * sld) - et2 * s2d) / s2
     en0 = 2.0 * iy / s2
     en1 = -2.0 * ix / s2
     en2 = (2.0 - s2) / s2
-    en0d = (2.0 * iyd - en0 * s2d) / s2
-    en1d = (-2.0 * ixd - en1 * s2d) / s2
-    en2d = (-s2d - en2 * s2d) / s2
     r = p / q
-    rd = (pd - r * qd) / q
-    dr0 = rd * er0 + r * er0d
-    dr1 = rd * er1 + r * er1d
-    dr2 = rd * er2 + r * er2d
     ac0 = sp * a0[0]
     ac1 = sp * a0[1]
     ac2 = sp * a0[2]
-    acd0 = sp * (G[0, 0] * dr0 + G[0, 1] * dr1 + G[0, 2] * dr2 + at[0] * td)
-    acd1 = sp * (G[1, 0] * dr0 + G[1, 1] * dr1 + G[1, 2] * dr2 + at[1] * td)
-    acd2 = sp * (G[2, 0] * dr0 + G[2, 1] * dr1 + G[2, 2] * dr2 + at[2] * td)
     apr = er0 * ac0 + er1 * ac1 + er2 * ac2
     apt = et0 * ac0 + et1 * ac1 + et2 * ac2
     apn = en0 * ac0 + en1 * ac1 + en2 * ac2
-    aprd = er0d * ac0 + er1d * ac1 + er2d * ac2 + er0 * acd0 + er1 * acd1 + er2 * acd2
-    aptd = et0d * ac0 + et1d * ac1 + et2d * ac2 + et0 * acd0 + et1 * acd1 + et2 * acd2
-    apnd = en0d * ac0 + en1d * ac1 + en2d * ac2 + en0 * acd0 + en1 * acd1 + en2 * acd2
-
     kk = k1 * k2
-    kkd = k1d * k2 + k1 * k2d
     B = Ar * apr + At * apt + An1 * apn
-    Bd = Ard * apr + Ar * aprd + Atd * apt + At * aptd + An1d * apn + An1 * apnd
     H = kk * B + k1 * pt
-    Hd = kkd * B + kk * Bd + k1d * pt + k1 * ptd
     if tmin:
         A1 = cmath.sqrt(Ar * Ar + At * At + An1 * An1)
-        A1d = (Ar * Ard + At * Atd + An1 * An1d) / A1
+        if A1 == 0.0:
+            A1 = 1e-300  # zero costates: the thrust direction is undefined; keep the arithmetic finite
         S = k2 * A1 / m - pm / c
-        Sd = (k2d * A1 + k2 * A1d) / m - k2 * A1 * md / (m * m) - pmd / c
         H += -0.5 * T * T + T * k1 * S
-        Hd += -T * Td + Td * k1 * S + T * k1d * S + T * k1 * Sd
     else:
         Q = Ar * Ar + At * At + An * An
-        Qd = 2.0 * (Ar * Ard + At * Atd + An * And)
         H += 0.5 * k1 * k2 * k2 * Q
-        Hd += 0.5 * (k1d * k2 * k2 * Q + 2.0 * k1 * k2 * k2d * Q + k1 * k2 * k2 * Qd)
-    return H, Hd
+    for j in range(YD.shape[0]):
+        yd = YD[j]
+        pd, exd, eyd, ixd, iyd, lkd, md, td = yd[0], yd[1], yd[2], yd[3], yd[4], yd[5], yd[6], yd[7]
+        ppd, pexd, peyd, pixd, piyd, plkd, pmd, ptd = yd[8], yd[9], yd[10], yd[11], yd[12], yd[13], yd[14], yd[15]
+        Td = yd[16]
+        Ld = lkd
+        cld = -sl * Ld
+        sld = cl * Ld
+        qd = exd * cl + ex * cld + eyd * sl + ey * sld
+        s2d = 2.0 * (ix * ixd + iy * iyd)
+        xid = ixd * sl + ix * sld - iyd * cl - iy * cld
+        sqd = 0.5 / sq * pd / mu
+        k2d = (sqd - k2 * qd) / q
+        k1d = (pd * k2 + p * k2d - k1 * qd) / q
+        Atd = (2.0 * (pd * pp + p * ppd)
+               + (qd * cl + (q + 1.0) * cld + exd) * pex + ((q + 1.0) * cl + ex) * pexd
+               + (qd * sl + (q + 1.0) * sld + eyd) * pey + ((q + 1.0) * sl + ey) * peyd)
+        gd = sld * pex + sl * pexd - cld * pey - cl * peyd
+        Ard = qd * g + q * gd
+        wd = -eyd * pex - ey * pexd + exd * pey + ex * peyd + plkd
+        vd = cld * pix + cl * pixd + sld * piy + sl * piyd
+        And = xid * w + xi * wd + 0.5 * (s2d * v + s2 * vd)
+        if tmin:
+            An1d = And - 0.5 * (xid * T * T + 2.0 * xi * T * Td)
+        else:
+            An1d = And
+        a2d = 2.0 * (ix * ixd - iy * iyd)
+        hk2d = 2.0 * (ixd * iy + ix * iyd)
+        er0d = (cld + a2d * cl + a2 * cld + hk2d * sl + hk2 * sld - er0 * s2d) / s2
+        er1d = (sld - a2d * sl - a2 * sld + hk2d * cl + hk2 * cld - er1 * s2d) / s2
+        er2d = (2.0 * xid - er2 * s2d) / s2
+        et0d = (-sld - a2d * sl - a2 * sld + hk2d * cl + hk2 * cld - et0 * s2d) / s2
+        et1d = (cld - a2d * cl - a2 * cld - hk2d * sl - hk2 * sld - et1 * s2d) / s2
+        et2d = (2.0 * (ixd * cl + ix * cld + iyd * sl + iy * sld) - et2 * s2d) / s2
+        en0d = (2.0 * iyd - en0 * s2d) / s2
+        en1d = (-2.0 * ixd - en1 * s2d) / s2
+        en2d = (-s2d - en2 * s2d) / s2
+        rd = (pd - r * qd) / q
+        dr0 = rd * er0 + r * er0d
+        dr1 = rd * er1 + r * er1d
+        dr2 = rd * er2 + r * er2d
+        acd0 = sp * (G[0, 0] * dr0 + G[0, 1] * dr1 + G[0, 2] * dr2 + at[0] * td)
+        acd1 = sp * (G[1, 0] * dr0 + G[1, 1] * dr1 + G[1, 2] * dr2 + at[1] * td)
+        acd2 = sp * (G[2, 0] * dr0 + G[2, 1] * dr1 + G[2, 2] * dr2 + at[2] * td)
+        aprd = er0d * ac0 + er1d * ac1 + er2d * ac2 + er0 * acd0 + er1 * acd1 + er2 * acd2
+        aptd = et0d * ac0 + et1d * ac1 + et2d * ac2 + et0 * acd0 + et1 * acd1 + et2 * acd2
+        apnd = en0d * ac0 + en1d * ac1 + en2d * ac2 + en0 * acd0 + en1 * acd1 + en2 * acd2
+        kkd = k1d * k2 + k1 * k2d
+        Bd = Ard * apr + Ar * aprd + Atd * apt + At * aptd + An1d * apn + An1 * apnd
+        hd = kkd * B + kk * Bd + k1d * pt + k1 * ptd
+        if tmin:
+            A1d = (Ar * Ard + At * Atd + An1 * An1d) / A1
+            Sd = (k2d * A1 + k2 * A1d) / m - k2 * A1 * md / (m * m) - pmd / c
+            hd += -T * Td + Td * k1 * S + T * k1d * S + T * k1 * Sd
+        else:
+            Qd = 2.0 * (Ar * Ard + At * Atd + An * And)
+            hd += 0.5 * (k1d * k2 * k2 * Q + 2.0 * k1 * k2 * k2d * Q + k1 * k2 * k2 * Qd)
+        Hd[j] = hd
+    return H
+
+
+@njit(cache=True, error_model="numpy")
+def ham_dual(y, yd, K, sp, a0, G, at, par):
+    """H and its derivative along the direction yd (K not varied): complex-dual evaluation of H."""
+    YD = np.empty((1, NY), dtype=np.complex128)
+    YD[0] = yd
+    Hd = np.empty(1, dtype=np.complex128)
+    H = ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd)
+    return H, Hd[0]
 
 
 @njit(cache=True, error_model="numpy")
@@ -298,8 +363,9 @@ def perturbation_at(y, K, par, eph):
 @njit(cache=True, error_model="numpy")
 def hamiltonian(y, K, sp, par, eph):
     a0, G, at = perturbation_at(y, K, par, eph)
-    yd = np.zeros(NY, dtype=np.complex128)
-    return ham_dual(y, yd, K, sp, a0, G, at, par)[0]
+    YD = np.empty((0, NY), dtype=np.complex128)
+    Hd = np.empty(0, dtype=np.complex128)
+    return ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd)
 
 
 @njit(cache=True, error_model="numpy")
@@ -342,6 +408,8 @@ def rhs(y, K, sp, par, eph, out):
     if tmin:
         An1 = An - 0.5 * xi * T * T
         A1 = cmath.sqrt(Ar * Ar + At * At + An1 * An1)
+        if A1 == 0.0:
+            A1 = 1e-300
         f = T / (m * A1)
         ar = f * Ar + apr
         atn = f * At + apt
@@ -360,21 +428,19 @@ def rhs(y, K, sp, par, eph, out):
     out[I_LK] = kk * xi * an
     out[I_T] = k1
     out[I_THR] = 0.0
-    # costates: -dH/dx by dual passes
-    yd = np.zeros(NY, dtype=np.complex128)
-    nx = 8
-    for j in range(nx):
-        if j == I_M and not tmin:
-            out[8 + j] = 0.0
-            continue
-        yd[j] = 1.0
-        out[8 + j] = -ham_dual(y, yd, K, sp, a0, G, at, par)[1]
-        yd[j] = 0.0
-    if tmin:
-        yd[I_THR] = 1.0
-        out[I_PTHR] = -ham_dual(y, yd, K, sp, a0, G, at, par)[1]
-    else:
-        out[I_PTHR] = 0.0
+    # costates: -dH/dx by one vector-dual evaluation of H (seeds: the 8 states and T)
+    YD = _SEEDS_TMIN if tmin else _SEEDS_OM
+    Hd = np.empty(YD.shape[0], dtype=np.complex128)
+    ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd)
+    for j in range(8):
+        out[8 + j] = 0.0
+    out[I_PTHR] = 0.0
+    for j in range(YD.shape[0]):
+        k = _SEED_IDX_TMIN[j] if tmin else _SEED_IDX_OM[j]
+        if k == I_THR:
+            out[I_PTHR] = -Hd[j]
+        else:
+            out[8 + k] = -Hd[j]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -137,8 +137,14 @@ class Problem:
 class Shooter:
     """Evaluates residuals and complex-step Jacobians of a Problem (keeps the scaled model)."""
 
-    def __init__(self, prob: Problem):
+    def __init__(self, prob: Problem, param: str = "sp", sp_fixed: float = 1.0):
+        """param: what the continuation parameter of ``residual``/``jacobian`` is: "sp", the perturbation
+        scale; "thrust", the given thrust (scaled) of a fixed-thrust problem; or "range", the angular
+        range dL of a Tmin problem (about ``prob.anchor``). For the last two the perturbation scale is
+        sp_fixed."""
         self.prob = prob
+        self.param = param
+        self.sp_fixed = sp_fixed
         self.sc = Scaled(prob.leg)
         self.par = self.sc.params(prob.mode)
         self.n_integrations = 0
@@ -146,8 +152,9 @@ class Shooter:
         self.last_status = 0
 
     # --- layout ---------------------------------------------------------------------------------
-    def _initial(self, Z):
-        """Initial states (ncol, 18), Kf (ncol,), and the longitudes (L0, Lf) per column (complex)."""
+    def _initial(self, Z, dL=None):
+        """Initial states (ncol, 18), Kf (ncol,), and the longitudes (L0, Lf) per column (complex).
+        dL (ncol,) overrides the leg's angular range (``param == "range"``), about the anchor."""
         prob, sc = self.prob, self.sc
         leg = prob.leg
         ncol = Z.shape[0]
@@ -174,14 +181,26 @@ class Shooter:
             else:
                 Y0[:, D.I_THR] = Z[:, 7]
             Y0[:, D.I_PM] = Z[:, 8]
+        if dL is not None:
+            if prob.anchor == "final":
+                L0 = Lf - dL
+            else:
+                Lf = L0 + dL
         Y0[:, D.I_LK] = L0
         return Y0, Z[:, -1].copy(), L0, Lf
 
     def residual_cols(self, Z, sp):
-        """Residual vectors for each row of Z (complex), perturbation scales sp (ncol,)."""
+        """Residual vectors for each row of Z (complex) and parameter values sp (ncol,): perturbation
+        scales, or thrusts (scaled) when ``param == "thrust"``."""
         prob, sc = self.prob, self.sc
-        Y0, Kf, L0, Lf = self._initial(Z)
         ncol = Z.shape[0]
+        sp = np.asarray(sp, dtype=complex) * np.ones(ncol)
+        Y0, Kf, L0, Lf = self._initial(Z, sp if self.param == "range" else None)
+        if self.param == "range":
+            sp = np.full(ncol, self.sp_fixed, dtype=complex)
+        if self.param == "thrust":
+            Y0[:, D.I_THR] = sp
+            sp = np.full(ncol, self.sp_fixed, dtype=complex)
         Yf = np.zeros_like(Y0)
         H0 = np.zeros(ncol, dtype=complex)
         Hf = np.zeros(ncol, dtype=complex)
@@ -226,6 +245,8 @@ class Shooter:
 
     def trajectory(self, z, sp=1.0, max_points=400000):
         """Accepted integration points of the nominal solution: (s, y (n, 18)) real, scaled units."""
+        if self.param != "sp":
+            raise ValueError("trajectory() needs a shooter whose parameter is the perturbation scale")
         Y0, Kf, L0, Lf = self._initial(np.asarray(z, dtype=complex)[None, :])
         rec = np.zeros((max_points, 1 + D.NY))
         yf, na, nr, st = D.integrate(Y0[0], Kf[0], complex(sp), self.par, self.sc.eph, self.prob.rtol, self.prob.atol, 1e-4,
@@ -234,12 +255,32 @@ class Shooter:
         return rec[:k, 0], rec[:k, 1:], Kf[0].real
 
 
+def _solve(J, rhs):
+    """J x = rhs with row and column equilibration (the unknowns and residuals span many decades)."""
+    J = np.asarray(J)
+    rs = np.max(np.abs(J), axis=1)
+    rs[rs == 0] = 1.0
+    Jr = J / rs[:, None]
+    cs = np.max(np.abs(Jr), axis=0)
+    cs[cs == 0] = 1.0
+    rhs = np.asarray(rhs)
+    x = np.linalg.solve(Jr / cs[None, :], rhs / (rs if rhs.ndim == 1 else rs[:, None]))
+    return x / (cs if rhs.ndim == 1 else cs[:, None])
+
+
+def _inverse(J):
+    return _solve(J, np.eye(J.shape[0]))
+
+
 def _norms(f):
     return float(np.linalg.norm(f)), float(np.max(np.abs(f)))
 
 
-def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", history=None, max_step=None):
-    """Damped Newton on f(z, sp) = 0. Returns (z, converged, iterations, residual norm)."""
+def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", history=None, max_step=None, stall_factor=30.0):
+    """Damped Newton on f(z, sp) = 0 (backtracking on |f|). Returns (z, converged, iterations, residual norm).
+
+    Converged: max |f| < tol, or no further decrease possible once max |f| < stall_factor * tol (the
+    integration noise floor of long legs)."""
     z = np.asarray(z, dtype=float).copy()
     hist = history if history is not None else []
     f, J, _ = shooter.jacobian(z, sp)
@@ -251,79 +292,97 @@ def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", 
         if mx < tol:
             return z, True, it - 1, nrm
         try:
-            dz = np.linalg.solve(J, -f)
+            dz = _solve(J, -f)
         except np.linalg.LinAlgError:
             return z, False, it - 1, nrm
         lam = 1.0
         if max_step is not None:
-            big = np.max(np.abs(dz) / max_step)
+            big = float(np.max(np.abs(dz) / max_step))
             if big > 1.0:
                 lam = 1.0 / big
         accepted = False
         for _ in range(12):
             zt = z + lam * dz
-            ft, Jt, _ = shooter.jacobian(zt, sp)
+            ft = shooter.residual(zt, sp)
             nt, mt = _norms(ft)
             if np.all(np.isfinite(ft)) and shooter.last_status == 0 and nt < (1.0 - 1e-4 * lam) * nrm:
                 accepted = True
                 break
             lam *= 0.5
         if not accepted:
-            return z, False, it, nrm
-        z, f, J, nrm, mx = zt, ft, Jt, nt, mt
+            # no decrease left: converged if that happens at the integration noise floor
+            return z, mx < stall_factor * tol, it, nrm
+        z, nrm, mx = zt, nt, mt
         hist.append(Step(stage, 1.0, it, nrm, mx, lam, tuple(z)))
+        if mx < tol:
+            return z, True, it, nrm
+        f, J, _ = shooter.jacobian(z, sp)
     return z, mx < tol, max_iter, nrm
 
 
-def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-6, tol=1e-10, dtau0=0.1, dtau_min=1e-4,
-                 newton_iter=6, stage="continuation", history=None, max_steps=400):
+def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-5, tol=1e-10, dtau0=0.1, dtau_min=1e-4,
+                 chord_iter=10, max_refresh=3, stage="continuation", history=None, max_steps=400):
     """Follow F(z, tau) = f(z, sp(tau)) - (1 - tau) f(z0, sp0) = 0 from tau = 0 (z = z0) to tau = 1, then polish.
 
-    Returns (z, converged, n_path_steps, message).
+    Each path step: Jacobian and df/dtau at the current point (complex step), Euler predictor
+    dz/dtau = -J^-1 (df/dtau + f(z0, sp0)), chord-Newton corrector with that Jacobian (one integration per
+    iteration) to |F| < tol_path max(1, |f(z0)|). The step is doubled after an easy correction and halved
+    after a failed one. Returns (z, converged, n_path_steps, message).
     """
     hist = history if history is not None else []
     z = np.asarray(z0, dtype=float).copy()
     dsp = sp1 - sp0
     b = shooter.residual(z, sp0)
-    if not np.all(np.isfinite(b)):
+    if not np.all(np.isfinite(b)) or shooter.last_status:
         return z, False, 0, "the starting point does not integrate"
     tau = 0.0
     dtau = dtau0
     n = 0
     nrm_b = float(np.linalg.norm(b))
+    thr = tol_path * max(1.0, nrm_b)
     hist.append(Step(stage, 0.0, 0, nrm_b, float(np.max(np.abs(b))), 0.0, tuple(z)))
     while tau < 1.0 and n < max_steps:
         n += 1
         sp = sp0 + dsp * tau
         f, J, ftau = shooter.jacobian(z, sp, with_tau=True, dsp=dsp)
         try:
-            dzdt = np.linalg.solve(J, -(ftau + b))
+            lu = _inverse(J)
         except np.linalg.LinAlgError:
             return z, False, n, f"singular Jacobian at tau = {tau:.6g}"
+        dzdt = -lu @ (ftau + b)
         while True:
             dt = min(dtau, 1.0 - tau)
             tnew = tau + dt
             spn = sp0 + dsp * tnew
             zc = z + dt * dzdt
             ok = False
-            for it in range(newton_iter):
-                fc, Jc, _ = shooter.jacobian(zc, spn)
-                Fc = fc - (1.0 - tnew) * b
+            prev = np.inf
+            lu_c = lu
+            refresh = 0
+            for it in range(chord_iter):
+                Fc = shooter.residual(zc, spn) - (1.0 - tnew) * b
                 nc, mc = _norms(Fc)
                 hist.append(Step(stage, tnew, it, nc, mc, dt, tuple(zc)))
-                if not np.all(np.isfinite(Fc)) or shooter.last_status:
+                if not np.all(np.isfinite(Fc)) or shooter.last_status or nc > 2.0 * prev:
                     break
-                thr = tol_path * max(1.0, nrm_b) if tnew < 1.0 else tol
-                if mc < thr:
+                if nc < thr:
                     ok = True
                     break
-                try:
-                    zc = zc + np.linalg.solve(Jc, -Fc)
-                except np.linalg.LinAlgError:
-                    break
+                if nc > 0.3 * prev:
+                    # slow chord contraction: refresh the Jacobian at the corrected point (a full Newton step)
+                    if refresh >= max_refresh:
+                        break
+                    refresh += 1
+                    _, Jc, _ = shooter.jacobian(zc, spn)
+                    try:
+                        lu_c = _inverse(Jc)
+                    except np.linalg.LinAlgError:
+                        break
+                prev = nc
+                zc = zc - lu_c @ Fc
             if ok:
                 tau, z = tnew, zc
-                dtau = min(dt * (2.0 if it <= 2 else 1.0), 0.5)
+                dtau = min(dt * (2.0 if (it <= 3 and refresh == 0) else 1.0), 0.5)
                 break
             dtau = dt * 0.5
             if dtau < dtau_min:
@@ -352,22 +411,89 @@ def om_costate_profile(shooter: Shooter, z):
     return K, Y[:, D.I_T], k2 * np.sqrt(Ar**2 + At**2 + An**2)
 
 
-def tmin_guess_from_om(shooter_om: Shooter, z_om, fixed_thrust=None):
-    """Initial Tmin unknowns from an OM solution (reference/tmin.md 1.3, a suggestion, not the seed's):
-    T0 = m0 * mean OM acceleration, costates scaled by lambda = Kf/dt (from p_T(Kf) = 0 to first order),
-    p_m(0) = -T0^2 Kf. With fixed_thrust (scaled) the T slot carries the angular range instead."""
+def tmin_guess_from_om(shooter_om: Shooter, z_om, shooter_tmin: Shooter | None = None, history=None):
+    """Initial Tmin unknowns from an OM solution (reference/tmin.md 1.3 suggests the mapping; the fit is ours).
+
+    The costates keep the OM direction, scaled by lambda = Kf/dt (from p_T(Kf) = 0 to first order);
+    T0 = m0 * rms OM acceleration, p_m(0) = -T0^2 Kf. If ``shooter_tmin`` is given, the scalars
+    (lambda, T, p_m(0), Kf and t(0) when the departure time is free) are then fitted by a small damped
+    Newton to the residuals they control most (final p, p_m, p_T, longitude, and the time), so the
+    residual homotopy that follows starts close to its end. Returns (z, T0)."""
     K, t, a = om_costate_profile(shooter_om, z_om)
     dt = t[-1] - t[0]
     kf = float(z_om[-1])
-    T0 = float(np.trapezoid(a, t) / dt) if dt > 0 else 0.0
+    T0 = float(np.sqrt(np.trapezoid(a * a, t) / dt)) if dt > 0 else 0.0
     lam = kf / dt
+    free_t0 = shooter_om.prob.leg.time_mode == "free_t0"
     z = np.zeros(10)
     z[0:6] = lam * np.asarray(z_om[0:6])
-    z[6] = z_om[6] * (lam if shooter_om.prob.leg.time_mode != "free_t0" else 1.0)
-    z[7] = T0 if fixed_thrust is None else fixed_thrust
+    z[6] = z_om[6] * (1.0 if free_t0 else lam)
+    z[7] = T0
     z[8] = -T0 * T0 * kf
     z[9] = kf
-    return z, T0
+    if shooter_tmin is None or shooter_tmin.prob.fixed_thrust_n > 0:
+        return z, T0
+    return _fit_scalars(shooter_tmin, z, free_t0, history), T0
+
+
+def _fit_scalars(sh: Shooter, z, free_t0, history=None, iters=12):
+    base = z.copy()
+    rows = [0, 7, 8, 9] + ([6] if free_t0 else [])
+    th = np.array([1.0, z[7], z[8], z[9]] + ([z[6]] if free_t0 else []))
+
+    def build(T):
+        Z = np.tile(base.astype(complex), (T.shape[0], 1))
+        for k in range(T.shape[0]):
+            lam = T[k, 0]
+            Z[k, 0:6] = lam * base[0:6]
+            if not free_t0:
+                Z[k, 6] = lam * base[6]
+            Z[k, 7], Z[k, 8], Z[k, 9] = T[k, 1], T[k, 2], T[k, 3]
+            if free_t0:
+                Z[k, 6] = T[k, 4]
+        return Z
+
+    def evaluate(th, jac):
+        n = len(th)
+        T = np.tile(th.astype(complex), (n + 1 if jac else 1, 1))
+        if jac:
+            for j in range(n):
+                T[1 + j, j] += 1j * HSTEP
+        F, _, _, _ = sh.residual_cols(build(T), np.ones(T.shape[0], dtype=complex))
+        f = F[0].real[rows]
+        J = (F[1:, rows].imag / HSTEP).T if jac else None
+        return f, J
+
+    f, J = evaluate(th, True)
+    nrm = float(np.linalg.norm(f))
+    if history is not None:
+        history.append(Step("tmin/fit", 0.0, 0, nrm, float(np.max(np.abs(f))), 0.0, tuple(build(th[None, :])[0].real)))
+    for it in range(1, iters + 1):
+        if not np.all(np.isfinite(f)):
+            break
+        try:
+            d = _solve(J, -f)
+        except np.linalg.LinAlgError:
+            break
+        lam = 1.0
+        ok = False
+        for _ in range(10):
+            tt = th + lam * d
+            ft, _ = evaluate(tt, False)
+            nt = float(np.linalg.norm(ft))
+            if np.all(np.isfinite(ft)) and sh.last_status == 0 and nt < nrm:
+                ok = True
+                break
+            lam *= 0.5
+        if not ok:
+            break
+        th, nrm = tt, nt
+        if history is not None:
+            history.append(Step("tmin/fit", 0.0, it, nrm, float(np.max(np.abs(ft))), lam, tuple(build(th[None, :])[0].real)))
+        if nrm < 1e-10:
+            break
+        f, J = evaluate(th, True)
+    return build(th[None, :])[0].real
 
 
 @dataclass(frozen=True)
@@ -413,7 +539,9 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     prob = shooter.prob
     sc = shooter.sc
     F, Yf, _, _ = shooter.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([complex(sp)]))
-    Y0, Kf, L0, Lf = shooter._initial(np.asarray(z, dtype=complex)[None, :])
+    Y0, Kf, L0, Lf = shooter._initial(np.asarray(z, dtype=complex)[None, :], np.array([complex(sp)]) if shooter.param == "range" else None)
+    if shooter.param == "thrust":
+        Y0[:, D.I_THR] = sp
     y0, yf = Y0[0].real, Yf[0].real
     dL = float((Lf - L0)[0].real)
     T = y0[D.I_THR] * sc.fu_n if prob.mode == D.MODE_TMIN else float("nan")
@@ -456,37 +584,65 @@ def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000) -> LegResult:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
         return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n, sp)
-    zt, _ = tmin_guess_from_om(sh_om, z_om)
+    zt, _ = tmin_guess_from_om(sh_om, z_om, sh, history=hist)
     z, conv, n2, msg = continuation(sh, zt, sp0=sp, sp1=sp, stage="tmin", history=hist)
     return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2, sp)
 
 
-def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, max_iter=30):
-    """The outer problem (seed eq. (14)) for one leg: the angular range dL at which T_min = thrust_n.
+def solve_range_for_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, tol=1e-10,
+                           max_step_rev=0.5, min_step_rev=1e-4, thrust_tol_n=1e-9, max_outer=200):
+    """The outer problem (seed eq. (14)) for one leg: the angular range dL at which T_min(dL) = thrust_n.
 
-    Starts from a Tmin solution z_tmin of the same leg; continuation in the thrust from its T_min to
-    thrust_n with dL unknown (T slot). Returns a LegResult whose ``dL``/``revs`` is the range sought."""
+    Newton on the scalar equation T_min(dL) = T* with the exact slope dT_min/d(dL) from the tangent of
+    the Tmin solution family, dz/d(dL) = -J^-1 df/d(dL) (complex step on dL), steps limited to
+    max_step_rev (halved on failure, and marching toward larger ranges where the slope is not negative),
+    each step a tangent predictor and a Newton corrector of the Tmin problem at the new range.
+    Starts from a Tmin solution z_tmin of ``leg``. Returns a LegResult (``dL``, ``revs`` the range found)."""
     hist = history if history is not None else []
-    sh0 = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
-    T_start = float(z_tmin[7]) * sh0.sc.fu_n
+    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, anchor=anchor, rtol=rtol, atol=rtol), param="range", sp_fixed=sp)
+    Tt = float(thrust_n) / sh.sc.fu_n
+    dL = leg.Lf - leg.L0
+    z = np.array(z_tmin, dtype=float).copy()
+    hmax = 2 * math.pi * max_step_rev
+    n = 0
+    while n < max_outer:
+        n += 1
+        f, J, fL = sh.jacobian(z, dL, with_tau=True, dsp=1.0)
+        T = z[7]
+        hist.append(Step("range", dL, 0, float(np.linalg.norm(f)), float(np.max(np.abs(f))), 0.0, tuple(z)))
+        if abs(T - Tt) * sh.sc.fu_n < thrust_tol_n:
+            return _leg_result(sh, z, 0, "converged", hist, n, dL)
+        try:
+            dzdL = _solve(J, -fL)
+        except np.linalg.LinAlgError:
+            return _leg_result(sh, z, 3, f"singular Jacobian at dL = {dL:.6g}", hist, n, dL)
+        slope = dzdL[7]
+        step = (Tt - T) / slope if slope < 0 else (hmax if T > Tt else -hmax)
+        while True:
+            st = max(-hmax, min(hmax, step))
+            zp = z + st * dzdL
+            zn, conv, it, nrm = newton(sh, zp, dL + st, tol=tol, max_iter=12, stage="range/newton", history=hist)
+            if conv:
+                z, dL = zn, dL + st
+                if it <= 4:
+                    hmax = min(2 * math.pi * max_step_rev, hmax * 1.5)
+                break
+            hmax *= 0.5
+            if hmax < 2 * math.pi * min_step_rev:
+                return _leg_result(sh, z, 3, f"range continuation stalled at {dL / (2 * math.pi):.5f} rev", hist, n, dL)
+    return _leg_result(sh, z, 3, f"no convergence in {max_outer} range steps", hist, n, dL)
+
+
+def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, tol=1e-10):
+    """The outer problem solved directly with the thrust given and the range unknown (dL in the T slot),
+    by continuation in the thrust from T_min(z_tmin) to thrust_n. Works where T_min(dL) is strictly
+    monotone along the way; ``solve_range_for_thrust`` is the robust alternative."""
+    hist = history if history is not None else []
+    prob = Problem(leg, mode=D.MODE_TMIN, fixed_thrust_n=float(thrust_n), anchor=anchor, rtol=rtol, atol=rtol)
+    sh = Shooter(prob, param="thrust", sp_fixed=sp)
+    T_start = float(z_tmin[7])
     z = np.array(z_tmin, dtype=float).copy()
     z[7] = leg.Lf - leg.L0
-    # continuation in the thrust: a sequence of fixed-thrust Newton solves, step adapted
-    lam, dlam = 0.0, 0.25
-    n = 0
-    sh = None
-    while lam < 1.0:
-        lt = min(1.0, lam + dlam)
-        T = T_start + (thrust_n - T_start) * lt
-        sh = Shooter(Problem(leg, mode=D.MODE_TMIN, fixed_thrust_n=T, anchor=anchor, rtol=rtol, atol=rtol))
-        # first-order predictor for dL from dT_min/d(dL) is left to Newton (damped)
-        zn, conv, it, nrm = newton(sh, z, sp, tol=1e-10, max_iter=max_iter, stage=f"fixed-thrust T={T:.6g}N", history=hist)
-        n += 1
-        if conv:
-            lam, z = lt, zn
-            dlam = min(2 * dlam, 1.0) if it <= 4 else dlam
-        else:
-            dlam *= 0.5
-            if dlam < 1e-3:
-                return _leg_result(sh, z, 3, f"fixed-thrust continuation stalled at T = {T:.6g} N", hist, n, sp)
-    return _leg_result(sh, z, 0, "converged", hist, n, sp)
+    T_end = float(thrust_n) / sh.sc.fu_n
+    z, conv, n, msg = continuation(sh, z, sp0=T_start, sp1=T_end, stage="fixed-thrust", history=hist, tol=tol, dtau0=0.25)
+    return _leg_result(sh, z, 0 if conv else 3, "converged" if conv else "fixed thrust: " + msg, hist, n, T_end)

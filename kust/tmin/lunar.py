@@ -1,0 +1,196 @@
+"""The seed's Earth -> EML1 -> lunar orbit minimum-thrust example (section 4 of the seed).
+
+Two legs joined at EML1 at the fixed epoch 2021-09-18 12:00 UTC (definition A, ``eml1``):
+- geocentric: the initial orbit (hp 4500 km, ha 50000 km, i 28 deg, argp 101.409 deg, RAAN 10 deg) ->
+  the geocentric osculating orbit of EML1, arrival at L_f = its true longitude at t_L1, departure time
+  free; perturbations: Moon and Sun point masses (DE421) and the Earth's J2;
+- selenocentric: EML1's selenocentric osculating orbit at t_L1 -> the lunar orbit, arrival time free;
+  perturbations: Earth and Sun point masses. The Earth's J2 is not applied there (its differential
+  effect across the Earth-Moon distance is negligible; the seed does not say).
+The outer problem (seed eq. (14)): each leg's angular range such that its T_min equals T*.
+
+Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all explicit here:
+- the selenocentric leg starts with the mass the geocentric leg ends with (the seed writes m(0) = m0);
+- p_m(Kf) = 0 on both legs (the legs are optimised independently, as the seed's residuals say);
+- Earth radius 6378.137 km, Moon radius 1737.4 km, J2 = 1.08262668e-3 (``model``);
+- elliptic lunar orbit (hp 6000 km, ha 10000 km): the seed gives no orientation; assumed i = 35 deg,
+  RAAN = 10 deg (those of the circular orbit) and argument of periselene 0 deg;
+- true anomalies on the circular orbit are reported with argp = 0 (nu = argument of latitude);
+- angular-range guesses come from the circle-to-circle spiral formula at the orbits' semi-major axes,
+  nothing from the seed's answers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import ephemeris
+from . import solver as S
+from .eml1 import eml1_state
+from .equinoctial import classical_to_mee, mee_to_classical
+from .model import DAY, G0, J2_EARTH, MU_EARTH, MU_MOON, MU_SUN, R_EARTH, R_MOON
+
+EPOCH_UTC = "2021-09-18T12:00:00"
+
+
+@dataclass(frozen=True)
+class LunarProblem:
+    thrust_n: float = 0.2
+    target: str = "circular"
+    time_scale: str = "tdb"
+    m0_kg: float = 1000.0
+    isp_s: float = 3500.0
+    epoch_utc: str = EPOCH_UTC
+    initial: tuple = (4500.0, 50000.0, 28.0, 10.0, 101.409)  # hp, ha km; i, RAAN, argp deg
+    circular: tuple = (5000.0, 35.0, 10.0)  # h km; i, RAAN deg
+    elliptic: tuple = (6000.0, 10000.0, 35.0, 10.0, 0.0)  # hp, ha km; i, RAAN, argp deg (orientation assumed)
+    rtol: float = 1e-11
+
+
+@dataclass(frozen=True)
+class LunarResult:
+    status: int
+    message: str
+    problem: LunarProblem
+    geocentric: S.LegResult | None
+    selenocentric: S.LegResult | None
+    nu0_deg: float
+    nuf_deg: float
+    history: tuple = field(repr=False, default=())
+
+    @property
+    def success(self):
+        return self.status == 0
+
+    def summary(self):
+        g, s = self.geocentric, self.selenocentric
+        dur = (s.tf_s - g.t0_s) / DAY if (g and s) else float("nan")
+        return {
+            "thrust_N": self.problem.thrust_n,
+            "duration_days": dur,
+            "final_mass_kg": s.final_mass_kg if s else float("nan"),
+            "revs_geocentric": g.revs if g else float("nan"),
+            "revs_selenocentric": s.revs if s else float("nan"),
+            "nu0_deg": self.nu0_deg,
+            "nuf_deg": self.nuf_deg,
+            "converged": self.success,
+        }
+
+    def history_dict(self):
+        return {"summary": self.summary(), "message": self.message, "steps": [h.as_dict() for h in self.history]}
+
+
+def _orbit_hp_ha(hp, ha, r_body):
+    rp, ra = r_body + hp, r_body + ha
+    return 0.5 * (rp + ra), (ra - rp) / (ra + rp)
+
+
+def initial_orbit_mee(prob: LunarProblem):
+    hp, ha, i, raan, argp = prob.initial
+    a, e = _orbit_hp_ha(hp, ha, R_EARTH)
+    m = classical_to_mee(a, e, math.radians(i), math.radians(raan), math.radians(argp), 0.0)
+    return tuple(float(v) for v in m[:5]), a
+
+
+def target_orbit_mee(prob: LunarProblem):
+    if prob.target == "circular":
+        h, i, raan = prob.circular
+        a, e, argp = R_MOON + h, 0.0, 0.0
+    elif prob.target == "elliptic":
+        hp, ha, i, raan, argp = prob.elliptic
+        a, e = _orbit_hp_ha(hp, ha, R_MOON)
+    else:
+        raise ValueError(f"target: expected 'circular' or 'elliptic', got {prob.target!r}")
+    m = classical_to_mee(a, e, math.radians(i), math.radians(raan), math.radians(argp), 0.0)
+    return tuple(float(v) for v in m[:5]), a
+
+
+def _tables(jd_ref, days_before, days_after, central):
+    jd0 = jd_ref - days_before
+    _, h, rm, vm, rs, vs = ephemeris.table(jd0, jd_ref + days_after, 0.05)
+    if central == "earth":
+        eph = np.stack([np.hstack([rm, vm]), np.hstack([rs, vs])])
+        mus = (MU_MOON, MU_SUN)
+    else:
+        eph = np.stack([np.hstack([-rm, -vm]), np.hstack([rs - rm, vs - vm])])
+        mus = (MU_EARTH, MU_SUN)
+    return eph, (jd0 - jd_ref) * DAY, h * DAY, mus
+
+
+def spiral_range_guess(mu, a0, af, m0, thrust_n):
+    """Angular range (rad) of the c -> inf circle-to-circle spiral between radii a0 and af at thrust T."""
+    v0, vf = math.sqrt(mu / a0), math.sqrt(mu / af)
+    return m0 * abs(v0**4 - vf**4) / (4.0 * mu * thrust_n / 1000.0)
+
+
+def geocentric_leg(prob: LunarProblem, dL: float, eml=None) -> S.LegSpec:
+    eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
+    x0, _ = initial_orbit_mee(prob)
+    xf = eml.mee_geo
+    eph, t0, h, mus = _tables(eml.jd_tdb, 400.0, 5.0, "earth")
+    return S.LegSpec(mu=MU_EARTH, x0=x0, xf=tuple(xf[:5]), L0=xf[5] - dL, Lf=xf[5], m0_kg=prob.m0_kg, c_kms=prob.isp_s * G0 / 1000,
+                     time_mode="free_t0", tf_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus,
+                     j2r2_km2=J2_EARTH * R_EARTH**2, name="geocentric")
+
+
+def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None) -> S.LegSpec:
+    eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
+    x0 = eml.mee_sel
+    xf, _ = target_orbit_mee(prob)
+    eph, t0, h, mus = _tables(eml.jd_tdb, 5.0, 200.0, "moon")
+    return S.LegSpec(mu=MU_MOON, x0=tuple(x0[:5]), xf=xf, L0=x0[5], Lf=x0[5] + dL, m0_kg=m0_kg, c_kms=prob.isp_s * G0 / 1000,
+                     time_mode="free_tf", t0_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus, j2r2_km2=0.0,
+                     du_km=x0[0], name="selenocentric")
+
+
+def _prefix(hist, name):
+    return [S.Step(f"{name}:{h.stage}", h.tau, h.iteration, h.residual_norm, h.residual_max, h.step, h.unknowns) for h in hist]
+
+
+def solve_leg_at_thrust(leg_at, dL0, thrust_n, anchor, sp=1.0, rtol=1e-11, log=None):
+    """T_min at the guessed range dL0 (OM -> Tmin), then the range at which T_min = thrust_n.
+    leg_at(dL) builds the leg. Returns (tmin result at dL0, fixed-thrust result)."""
+    leg = leg_at(dL0)
+    r0 = S.solve_tmin(leg, sp=sp, rtol=rtol)
+    if log:
+        log(f"{leg.name}: T_min({dL0 / (2 * math.pi):.4f} rev) = {r0.thrust_n:.6f} N [{r0.message}]")
+    if not r0.success:
+        return r0, None
+    r1 = S.solve_range_for_thrust(leg, thrust_n, r0.z, anchor=anchor, sp=sp, rtol=rtol)
+    if log:
+        log(f"{leg.name}: range for {thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
+    return r0, r1
+
+
+def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
+    """The two legs and the outer problem; a pure function of ``prob``."""
+    eml = eml1_state(prob.epoch_utc, prob.time_scale)
+    x0, a0 = initial_orbit_mee(prob)
+    xt, at = target_orbit_mee(prob)
+    hist = []
+    dL_gc = spiral_range_guess(MU_EARTH, a0, eml.geocentric["a"], prob.m0_kg, prob.thrust_n)
+    g0, g1 = solve_leg_at_thrust(lambda dL: geocentric_leg(prob, dL, eml), dL_gc, prob.thrust_n, "final", rtol=prob.rtol, log=log)
+    hist += _prefix(g0.history, "geocentric")
+    nan = float("nan")
+    if g1 is None or not g1.success:
+        if g1 is not None:
+            hist += _prefix(g1.history, "geocentric")
+        return LunarResult(2, "geocentric leg: " + (g1.message if g1 else g0.message), prob, g1 or g0, None, nan, nan, tuple(hist))
+    hist += _prefix(g1.history, "geocentric")
+    m_l1 = g1.final_mass_kg
+    dL_sc = spiral_range_guess(MU_MOON, eml.selenocentric["a"], at, m_l1, prob.thrust_n)
+    s0, s1 = solve_leg_at_thrust(lambda dL: selenocentric_leg(prob, dL, m_l1, eml), dL_sc, prob.thrust_n, "initial", rtol=prob.rtol, log=log)
+    hist += _prefix(s0.history, "selenocentric")
+    if s1 is not None:
+        hist += _prefix(s1.history, "selenocentric")
+    L0 = eml.mee_geo[5] - g1.dL
+    nu0 = math.degrees((L0 - math.atan2(x0[2], x0[1])) % (2 * math.pi))
+    Lf = eml.mee_sel[5] + (s1.dL if s1 is not None else s0.dL)
+    lp_t = math.atan2(xt[2], xt[1]) if math.hypot(xt[1], xt[2]) > 0 else math.atan2(xt[4], xt[3])
+    nuf = math.degrees((Lf - lp_t) % (2 * math.pi))
+    if s1 is None or not s1.success:
+        return LunarResult(3, "selenocentric leg: " + (s1.message if s1 else s0.message), prob, g1, s1 or s0, nu0, nuf, tuple(hist))
+    return LunarResult(0, "converged", prob, g1, s1, nu0, nuf, tuple(hist))
