@@ -321,13 +321,14 @@ def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", 
 
 
 def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-5, tol=1e-10, dtau0=0.1, dtau_min=1e-4,
-                 chord_iter=10, max_refresh=3, stage="continuation", history=None, max_steps=400):
+                 chord_iter=10, max_refresh=3, stage="continuation", history=None, max_steps=400, polish_shooter=None):
     """Follow F(z, tau) = f(z, sp(tau)) - (1 - tau) f(z0, sp0) = 0 from tau = 0 (z = z0) to tau = 1, then polish.
 
     Each path step: Jacobian and df/dtau at the current point (complex step), Euler predictor
     dz/dtau = -J^-1 (df/dtau + f(z0, sp0)), chord-Newton corrector with that Jacobian (one integration per
     iteration) to |F| < tol_path max(1, |f(z0)|). The step is doubled after an easy correction and halved
-    after a failed one. Returns (z, converged, n_path_steps, message).
+    after a failed one. The final Newton polish at tau = 1 uses ``polish_shooter`` (a tighter integration)
+    when given. Returns (z, converged, n_path_steps, message).
     """
     hist = history if history is not None else []
     z = np.asarray(z0, dtype=float).copy()
@@ -389,7 +390,7 @@ def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-5, tol=1e-1
                 return z, False, n, f"continuation step fell below {dtau_min} at tau = {tau:.6g}"
     if tau < 1.0:
         return z, False, n, f"continuation did not reach tau = 1 in {max_steps} steps"
-    z, conv, _, nrm = newton(shooter, z, sp1, tol=tol, stage=stage + "/polish", history=hist)
+    z, conv, _, nrm = newton(polish_shooter or shooter, z, sp1, tol=tol, stage=stage + "/polish", history=hist)
     return z, conv, n, "converged" if conv else f"final Newton did not converge (|f| = {nrm:.3g})"
 
 
@@ -555,22 +556,38 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     )
 
 
+RTOL_PATH = 1e-9
+"""Integration tolerance of the intermediate stages (continuation paths, range marching); the final
+Newton polish of every stage runs at the problem's own (tighter) tolerance."""
+TOL_PATH = 1e-7
+THRUST_TOL_PATH_N = 1e-7
+
+
+def _shooters(leg, mode, rtol, max_steps, anchor="final", param="sp", sp_fixed=1.0):
+    """(coarse, fine) shooters of one problem: path tolerance and the leg's own tolerance."""
+    rp = max(rtol, RTOL_PATH)
+    return tuple(Shooter(Problem(leg, mode=mode, rtol=r, atol=r, max_steps=max_steps, anchor=anchor), param=param, sp_fixed=sp_fixed)
+                 for r in (rp, rtol))
+
+
 def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11, max_steps=400000):
     """Energy-optimal (OM) solution of a leg: residual homotopy from the ballistic arc z = 0 with the
     perturbations off, then (if sp > 0) continuation of the perturbation scale 0 -> sp.
     Returns (shooter, z, converged, message, n_path_steps)."""
     hist = history if history is not None else []
-    sh = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol, max_steps=max_steps))
+    co, sh = _shooters(leg, D.MODE_OM, rtol, max_steps)
     z0 = np.zeros(8)
     z0[-1] = leg.Lf - leg.L0
     if leg.time_mode == "free_t0":
         # start the ballistic arc so that its time residual is small: t(Kf) - t(0) of the unthrusted orbit
-        f0 = sh.residual(z0, 0.0)
+        f0 = co.residual(z0, 0.0)
         z0[6] = -f0[6]
-    z, conv, n, msg = continuation(sh, z0, sp0=0.0, sp1=0.0, stage="om", history=hist)
+    z, conv, n, msg = continuation(co, z0, sp0=0.0, sp1=0.0, stage="om", history=hist, polish_shooter=sh if sp == 0.0 else None,
+                                   tol=1e-10 if sp == 0.0 else TOL_PATH)
     if conv and sp != 0.0:
-        z, conv, n2, msg = continuation(sh, z, sp0=0.0, sp1=sp, stage="om/perturbations", history=hist)
+        z, conv, n2, msg = continuation(co, z, sp0=0.0, sp1=sp, stage="om/perturbations", history=hist, polish_shooter=sh)
         n += n2
+    sh.n_integrations += co.n_integrations
     return sh, z, conv, msg, n
 
 
@@ -579,43 +596,31 @@ def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000) -> LegResult:
     residual homotopy from the OM-based guess (``tmin_guess_from_om``)."""
     hist = []
     sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol, max_steps=max_steps)
-    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol, max_steps=max_steps))
+    co, sh = _shooters(leg, D.MODE_TMIN, rtol, max_steps)
     if not conv:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
         return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n, sp)
-    zt, _ = tmin_guess_from_om(sh_om, z_om, sh, history=hist)
-    z, conv, n2, msg = continuation(sh, zt, sp0=sp, sp1=sp, stage="tmin", history=hist)
+    zt, _ = tmin_guess_from_om(sh_om, z_om, co, history=hist)
+    z, conv, n2, msg = continuation(co, zt, sp0=sp, sp1=sp, stage="tmin", history=hist, polish_shooter=sh)
+    sh.n_integrations += co.n_integrations + sh_om.n_integrations
     return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2, sp)
 
 
-def solve_range_for_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, tol=1e-10,
-                           max_step_rev=0.5, min_step_rev=1e-4, thrust_tol_n=1e-9, max_outer=200):
-    """The outer problem (seed eq. (14)) for one leg: the angular range dL at which T_min(dL) = thrust_n.
-
-    Newton on the scalar equation T_min(dL) = T* with the exact slope dT_min/d(dL) from the tangent of
-    the Tmin solution family, dz/d(dL) = -J^-1 df/d(dL) (complex step on dL), steps limited to
-    max_step_rev (halved on failure, and marching toward larger ranges where the slope is not negative),
-    each step a tangent predictor and a Newton corrector of the Tmin problem at the new range.
-    Starts from a Tmin solution z_tmin of ``leg``. Returns a LegResult (``dL``, ``revs`` the range found)."""
-    hist = history if history is not None else []
-    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, anchor=anchor, rtol=rtol, atol=rtol), param="range", sp_fixed=sp)
-    Tt = float(thrust_n) / sh.sc.fu_n
-    dL = leg.Lf - leg.L0
-    z = np.array(z_tmin, dtype=float).copy()
-    hmax = 2 * math.pi * max_step_rev
+def _range_newton(sh, z, dL, Tt, hist, tol, thrust_tol, hmax, hmin, max_outer):
+    """Scalar Newton on T_min(dL) = Tt (see ``solve_range_for_thrust``). Returns (z, dL, ok, message, n)."""
     n = 0
     while n < max_outer:
         n += 1
         f, J, fL = sh.jacobian(z, dL, with_tau=True, dsp=1.0)
         T = z[7]
         hist.append(Step("range", dL, 0, float(np.linalg.norm(f)), float(np.max(np.abs(f))), 0.0, tuple(z)))
-        if abs(T - Tt) * sh.sc.fu_n < thrust_tol_n:
-            return _leg_result(sh, z, 0, "converged", hist, n, dL)
+        if abs(T - Tt) < thrust_tol:
+            return z, dL, True, "converged", n
         try:
             dzdL = _solve(J, -fL)
         except np.linalg.LinAlgError:
-            return _leg_result(sh, z, 3, f"singular Jacobian at dL = {dL:.6g}", hist, n, dL)
+            return z, dL, False, f"singular Jacobian at dL = {dL:.6g}", n
         slope = dzdL[7]
         step = (Tt - T) / slope if slope < 0 else (hmax if T > Tt else -hmax)
         while True:
@@ -625,12 +630,47 @@ def solve_range_for_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.
             if conv:
                 z, dL = zn, dL + st
                 if it <= 4:
-                    hmax = min(2 * math.pi * max_step_rev, hmax * 1.5)
+                    hmax = hmax * 1.5
                 break
             hmax *= 0.5
-            if hmax < 2 * math.pi * min_step_rev:
-                return _leg_result(sh, z, 3, f"range continuation stalled at {dL / (2 * math.pi):.5f} rev", hist, n, dL)
-    return _leg_result(sh, z, 3, f"no convergence in {max_outer} range steps", hist, n, dL)
+            if hmax < hmin:
+                return z, dL, False, f"range continuation stalled at {dL / (2 * math.pi):.5f} rev", n
+    return z, dL, False, f"no convergence in {max_outer} range steps", n
+
+
+def solve_range_for_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, tol=1e-10,
+                           max_step_rev=0.5, min_step_rev=1e-4, thrust_tol_n=1e-9, max_outer=200):
+    """The outer problem (seed eq. (14)) for one leg: the angular range dL at which T_min(dL) = thrust_n.
+
+    1. continuation of the Tmin solution in dL (Euler tangent predictor, chord corrector) from the
+       range of z_tmin to the estimate dL T_min/T* (T_min roughly proportional to 1/dL);
+    2. Newton on the scalar equation T_min(dL) = T* with the exact slope dT_min/d(dL) from the tangent
+       of the Tmin family, dz/d(dL) = -J^-1 df/d(dL) (complex step on dL); steps limited to
+       max_step_rev (halved on failure; marching toward larger ranges where the slope is not negative),
+       each a tangent predictor and a Newton corrector of the Tmin problem at the new range;
+    1-2 run at the path tolerance, then 2 is repeated at the leg's own tolerance.
+    Returns a LegResult (``dL``, ``revs``: the range found)."""
+    hist = history if history is not None else []
+    co, sh = _shooters(leg, D.MODE_TMIN, rtol, 400000, anchor=anchor, param="range", sp_fixed=sp)
+    Tt = float(thrust_n) / sh.sc.fu_n
+    dL = leg.Lf - leg.L0
+    z = np.array(z_tmin, dtype=float).copy()
+    T0 = z[7]
+    n = 0
+    if abs(T0 - Tt) > 0.01 * Tt:
+        dL_est = dL * T0 / Tt
+        zc, conv, n, msg = continuation(co, z, sp0=dL, sp1=dL_est, stage="range/continuation", history=hist, tol=TOL_PATH, dtau0=0.1)
+        if conv:
+            z, dL = zc, dL_est
+    hmax, hmin = 2 * math.pi * max_step_rev, 2 * math.pi * min_step_rev
+    z, dL, ok, msg, n2 = _range_newton(co, z, dL, Tt, hist, TOL_PATH, THRUST_TOL_PATH_N / sh.sc.fu_n, hmax, hmin, max_outer)
+    n += n2
+    if ok:
+        z, conv, _, _ = newton(sh, z, dL, tol=tol, stage="range/polish", history=hist)
+        z, dL, ok, msg, n3 = _range_newton(sh, z, dL, Tt, hist, tol, thrust_tol_n / sh.sc.fu_n, 2 * math.pi * 0.01, hmin, 20)
+        n += n3
+    sh.n_integrations += co.n_integrations
+    return _leg_result(sh, z, 0 if ok else 3, msg, hist, n, dL)
 
 
 def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, rtol=1e-11, history=None, tol=1e-10):

@@ -84,3 +84,14 @@ def test_outer_problem_recovers_the_angular_range(leg3d, sol3d):
     res = S.solve_fixed_thrust(leg2, sol3d.thrust_n, sol2.z, anchor="initial")
     assert res.success, res.message
     assert res.dL == pytest.approx(leg3d.Lf - leg3d.L0, rel=1e-8)
+
+
+def test_range_for_thrust_matches_tmin_of_that_range(leg3d, sol3d):
+    """The outer problem by Newton on T_min(dL): from the 9-revolution solution to the thrust of the 10-revolution one."""
+    leg2 = dataclasses.replace(leg3d, Lf=leg3d.L0 + 2 * math.pi * 9)
+    sol2 = S.solve_tmin(leg2)
+    res = S.solve_range_for_thrust(leg2, sol3d.thrust_n, sol2.z, anchor="initial")
+    assert res.success, res.message
+    assert res.dL == pytest.approx(leg3d.Lf - leg3d.L0, rel=1e-8)
+    assert res.thrust_n == pytest.approx(sol3d.thrust_n, rel=1e-9)
+    assert 0 < res.n_path_steps <= 40
