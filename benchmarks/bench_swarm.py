@@ -161,14 +161,10 @@ def bench_workqueue(n=200_000) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ the swarm
-def _analyse(mcap: str) -> dict:
-    from nodes.recorder import scan_recording
-
+def _analyse(msgs) -> dict:
+    """Per-task cycle, compute and overhead from the Task and TaskResult messages of a run."""
     tasks, results = [], {}
-    for channel, message in scan_recording(mcap):
-        if channel.message_encoding != "msgpack":
-            continue
-        m = M.decode(message.data)
+    for m in msgs:
         if isinstance(m, M.Task):
             tasks.append(m)
         elif isinstance(m, M.TaskResult):
@@ -200,25 +196,37 @@ def _analyse(mcap: str) -> dict:
     }
 
 
-def bench_swarm_run(label: str, stage1: dict, workers: int) -> dict:
+def bench_swarm_run(label: str, stage1: dict, workers: int, record: bool = True) -> dict:
+    """One run on a local swarm (with the recorder unless ``record`` is false); the Task and
+    TaskResult messages are taken by the launcher's own observer session."""
+    import threading
+
+    seen, lock = [], threading.Lock()
+
+    def tap(key, sample):
+        if "/tasks/" in key or "/results/" in key:
+            with lock:
+                seen.append(sample.payload.to_bytes())
+
     with tempfile.TemporaryDirectory() as tmp:
-        mcap = os.path.join(tmp, "run.mcap")
-        opts = {"stage1": stage1, "out_dir": tmp, "require_recorder": True, "retry_after_s": 0.01}
+        mcap = os.path.join(tmp, "run.mcap") if record else None
+        opts = {"stage1": stage1, "out_dir": tmp, "require_recorder": record, "retry_after_s": 0.01}
         swarm = LocalSwarm(f"bench-{uuid.uuid4().hex[:6]}", workers={"screener": workers}, coordinator_options=opts,
                            recorder_out=mcap, log_stream=None)
         with swarm:
+            swarm.add_tap(tap)
             fin = swarm.wait_finished(1800)
             assert fin is not None and fin.status == "ok", fin
         problems = swarm.stop()
         assert not problems, problems
-        out = _analyse(mcap)
-    out.update(label=label, workers=workers, n_problems=fin.summary["n_problems"])
+    out = _analyse([M.decode(p) for p in seen])
+    out.update(label=label, workers=workers, recorder=record, n_problems=fin.summary["n_problems"])
     return out
 
 
 SMALL = {"max_bodies": 60, "chunk_bodies": 1, "chunk_launches": 20}  # 1260 tasks of 180 problems
 TEN_MS = {"body_stride": 4, "chunk_bodies": 5}  # 72 tasks of 18 045 problems (~10 ms)
-FULL = {}  # the default grid: 45 tasks of ~115 000 problems
+FULL = {"chunk_bodies": 32}  # the default profile's grid: 45 tasks of ~115 000 problems
 
 
 def main(argv=None) -> int:

@@ -164,9 +164,13 @@ class Coordinator:
         self.log.warning("task %s attempt %d failed on %s: %s -> %s", msg.task_id, msg.attempt, msg.worker_id, msg.error, o.status)
 
     def on_status(self, sample) -> None:
+        """A heartbeat renews the lease of every task its worker holds (the one it computes and, with
+        prefetch, the next one)."""
         msg = self.node.decode_sample(sample, M.NodeStatus)
-        if msg is not None and msg.state == "busy" and msg.current_task:
-            self.queue.renew(msg.current_task, msg.node_id, time.monotonic())
+        if msg is not None and msg.state in ("busy", "idle"):
+            now = time.monotonic()
+            for task_id in self.queue.held_by(msg.node_id):
+                self.queue.renew(task_id, msg.node_id, now)
 
     def on_alive(self, sample) -> None:
         parts = str(sample.key_expr).split("/")

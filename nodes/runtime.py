@@ -355,10 +355,9 @@ class Node:
         return self._token
 
     def set_state(self, state: str, current_task: str = "") -> None:
-        changed = state != self.state or current_task != self.current_task
+        """Change the state reported by the next heartbeat (no message of its own: a worker flips
+        between busy and idle once per task, and the periodic NodeStatus is what renews leases)."""
         self.state, self.current_task = state, current_task
-        if changed and self._hb_thread is not None:
-            self.heartbeat()
 
     def heartbeat(self) -> None:
         try:

@@ -13,7 +13,12 @@ A malformed reply or task is rejected (logged, published as Rejected) and the lo
 dies on bad input. While computing, the heartbeat thread reports ``busy`` with the task id, which renews
 the lease at the coordinator.
 
-Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1).
+With ``prefetch`` (default on) the worker asks for its next task as soon as it has one, so the query
+round trip overlaps the computation instead of adding to it; it then holds at most two tasks (the
+coordinator renews the leases of every task a heartbeating worker holds, and re-issues both if it dies).
+
+Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1),
+``prefetch`` (default true).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
     opts = cfg.options
     query_timeout = float(opts.get("query_timeout_s", 2.0))
     max_backoff = float(opts.get("max_backoff_s", 1.0))
+    prefetch = bool(opts.get("prefetch", True))
     with Node(cfg, stop) as node:
         log = node.log
         node.subscribe(node.key(M.RunFinished), "finished")
@@ -49,6 +55,14 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
         backoff = 0.05
         silent_since = None
         rc = 0
+        pending = None  # the reply handler of a query in flight
+        t_first = None
+        compute = [0.0]
+
+        def ask():
+            req = node.make_query(M.WorkRequest, worker_id=cfg.node_id, role=role)
+            return node.session.get(work_key, payload=M.encode(req), timeout=query_timeout)
+
         while not stop.is_set():
             item = node.inbox.get(0)
             if item is not None and item[0] == "finished":
@@ -56,15 +70,8 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
                     log.info("run finished: leaving")
                     break
                 continue
-            req = node.make_query(M.WorkRequest, worker_id=cfg.node_id, role=role)
-            reply = None
-            for r in node.session.get(work_key, payload=M.encode(req), timeout=query_timeout):
-                if r.ok is None:
-                    log.warning("error reply on %s: %s", work_key, r.err.payload.to_bytes()[:200] if r.err else "?")
-                    continue
-                msg = node.decode_payload(work_key, r.ok.payload.to_bytes(), M.WorkReply)
-                if msg is not None and reply is None:
-                    reply = msg
+            reply = _first_reply(node, pending if pending is not None else ask(), work_key)
+            pending = None
             if reply is None:
                 if silent_since is None:
                     silent_since = time.monotonic()
@@ -91,12 +98,34 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
             if task.worker_id != cfg.node_id:
                 node.reject(work_key, M.encode(reply), f"WorkReply: field 'task.worker_id': expected {cfg.node_id!r}, got {task.worker_id!r}")
                 continue
-            _do_task(node, task, kinds, result_key, failure_key)
+            if prefetch:
+                pending = ask()  # the next task travels while this one computes
+            if t_first is None:
+                t_first = time.perf_counter()
+            _do_task(node, task, kinds, result_key, failure_key, compute)
+            t_last = time.perf_counter()
+        if t_first is not None and node.tasks_done:
+            span = t_last - t_first
+            log.info("%d task(s): compute %.3f s of %.3f s from first task to last result (%.2f ms per task outside compute)",
+                     node.tasks_done, compute[0], span, 1e3 * (span - compute[0]) / node.tasks_done)
         node.set_state("stopping")
         return rc
 
 
-def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str) -> None:
+def _first_reply(node: Node, replies, work_key: str):
+    """The first valid WorkReply of a query (waits for the query to end; bounded by its timeout)."""
+    reply = None
+    for r in replies:
+        if r.ok is None:
+            node.log.warning("error reply on %s: %s", work_key, r.err.payload.to_bytes()[:200] if r.err else "?")
+            continue
+        msg = node.decode_payload(work_key, r.ok.payload.to_bytes(), M.WorkReply)
+        if msg is not None and reply is None:
+            reply = msg
+    return reply
+
+
+def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str, compute=None) -> None:
     node.set_state("busy", task.task_id)
     t0 = time.perf_counter()
     try:
@@ -104,8 +133,11 @@ def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str) -
         if fn is None:
             raise ValueError(f"task kind: expected one of {sorted(kinds)}, got {task.kind!r}")
         data = fn(dict(task.params))
+        elapsed = time.perf_counter() - t0
+        if compute is not None:
+            compute[0] += elapsed
         msg = node.make(M.TaskResult, task.id, task_id=task.task_id, kind=task.kind, attempt=task.attempt,
-                        worker_id=node.cfg.node_id, elapsed_s=time.perf_counter() - t0, data=data)
+                        worker_id=node.cfg.node_id, elapsed_s=elapsed, data=data)
         payload = M.encode(msg)
         key = result_key
     except Exception as exc:

@@ -105,6 +105,7 @@ class WorkQueue:
         self.max_reissues = int(max_reissues)
         self._tasks: OrderedDict[str, _Entry] = OrderedDict()
         self._pending: deque[str] = deque()
+        self._assigned: dict[str, _Entry] = {}  # task id -> entry, for every task in state ASSIGNED
         self.n_reissued = 0
         self.n_failures = 0
         self.n_duplicates = 0
@@ -140,14 +141,16 @@ class WorkQueue:
         return e.worker_id if e.state == ASSIGNED else ""
 
     def held_by(self, worker_id: str) -> list[str]:
-        return [tid for tid, e in self._tasks.items() if e.state == ASSIGNED and e.worker_id == worker_id]
+        return [tid for tid, e in self._assigned.items() if e.worker_id == worker_id]
 
     def count(self, state: str) -> int:
+        if state == ASSIGNED:
+            return len(self._assigned)
         return sum(1 for e in self._tasks.values() if e.state == state)
 
     @property
     def n_pending(self) -> int:
-        return len(self._pending)
+        return sum(1 for t in self._pending if self._tasks[t].state == PENDING)
 
     @property
     def n_assigned(self) -> int:
@@ -164,7 +167,7 @@ class WorkQueue:
     @property
     def finished(self) -> bool:
         """No task is pending or assigned: nothing more will happen."""
-        return not self._pending and self.n_assigned == 0
+        return not self._assigned and not any(self._tasks[t].state == PENDING for t in self._pending)
 
     @property
     def complete_ok(self) -> bool:
@@ -179,8 +182,7 @@ class WorkQueue:
 
     def next_expiry(self):
         """The earliest lease expiry among assigned tasks (None when nothing is assigned)."""
-        ts = [e.expires_at for e in self._tasks.values() if e.state == ASSIGNED]
-        return min(ts) if ts else None
+        return min((e.expires_at for e in self._assigned.values()), default=None)
 
     def summary(self) -> dict:
         return {
@@ -207,6 +209,7 @@ class WorkQueue:
                 continue
             lease = self.lease_s if lease_s is None else float(lease_s)
             e.state = ASSIGNED
+            self._assigned[tid] = e
             e.attempt += 1
             e.worker_id = worker_id
             e.expires_at = now + lease
@@ -232,6 +235,7 @@ class WorkQueue:
             self.n_duplicates += 1
             return Outcome("duplicate", task_id, attempt, f"already done by {e.done_by} (attempt {e.done_attempt})")
         late = e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt
+        self._assigned.pop(task_id, None)
         e.state = DONE
         e.done_by = worker_id
         e.done_attempt = int(attempt)
@@ -251,6 +255,7 @@ class WorkQueue:
             self.n_stale += 1
             return Outcome("stale", task_id, attempt, f"current attempt is {e.attempt} held by {e.worker_id or 'nobody'}")
         self.n_failures += 1
+        self._assigned.pop(task_id, None)
         e.failures += 1
         e.errors.append(f"attempt {attempt} on {worker_id}: {error}")
         e.worker_id = ""
@@ -264,6 +269,7 @@ class WorkQueue:
     def _withdraw(self, e: _Entry, why: str) -> Outcome:
         tid = e.spec.task_id
         attempt = e.attempt
+        self._assigned.pop(tid, None)
         e.errors.append(f"attempt {attempt} on {e.worker_id}: {why}")
         e.worker_id = ""
         if e.reissues >= self.max_reissues:
@@ -282,8 +288,4 @@ class WorkQueue:
 
     def expire(self, now: float) -> list[Outcome]:
         """Withdraw every assignment whose lease has expired by ``now``."""
-        out = []
-        for e in list(self._tasks.values()):
-            if e.state == ASSIGNED and e.expires_at <= now:
-                out.append(self._withdraw(e, "lease expired"))
-        return out
+        return [self._withdraw(e, "lease expired") for e in list(self._assigned.values()) if e.expires_at <= now]

@@ -9,6 +9,8 @@ import messages as M
 from kust.tour import screening
 
 PARAMS = screening.make_tasks(screening.resolve_grid({"bodies": ["2007FS3", "3361"], "chunk_bodies": 2}))[0].params
+# ~0.5 million Lambert problems: many heartbeat periods (0.05 s) long
+LONG = screening.make_tasks(screening.resolve_grid({"max_bodies": 150, "chunk_bodies": 150}))[0].params
 
 
 class FakeCoordinator:
@@ -50,7 +52,7 @@ def _start_screener(h, node_id="scr-1", run_id=None):
         h.open("router", listen=[h.endpoint])
     alive = h.collect_alive(f"kust/{run_id or h.run_id}/alive/**")
     p = h.node("screener", "--mode", "client", "--connect", h.endpoint, node_id=node_id, run_id=run_id,
-               options={"heartbeat_s": 0.2, "max_backoff_s": 0.2}, env={"NUMBA_NUM_THREADS": "1"})
+               options={"heartbeat_s": 0.05, "max_backoff_s": 0.2}, env={"NUMBA_NUM_THREADS": "1"})
     assert alive.wait_for(lambda it: node_id in h.alive_ids(it), 120, p), p.log
     return p, alive
 
@@ -88,13 +90,14 @@ def test_screener_computes_tasks_reports_failures_and_survives_bad_input(harness
     assert all(r.node_id == "scr-1" for r in rejected.decoded(M.Rejected))
     assert p.proc.poll() is None
 
-    assert status.wait_for(lambda it: any(s.state == "busy" and s.current_task == "t-good"
-                                          for s in [M.decode(x[2]) for x in it]), 10)
+    fake.task("t-long", "scr-1", LONG)  # heartbeats say busy with it while it computes
+    assert results.wait_for(lambda it: len(it) == 3, 60, p), p.log
+    assert any(s.state == "busy" and s.current_task == "t-long" for s in status.decoded(M.NodeStatus))
     fake.say("run_over")
     assert p.wait(30) == 0, p.log
     assert alive.wait_for(lambda it: "scr-1" not in h.alive_ids(it), 10)
     last = status.decoded(M.NodeStatus)[-1]
-    assert last.state == "stopped" and last.tasks_done == 4  # 2 results + 2 failures; t-other was rejected
+    assert last.state == "stopped" and last.tasks_done == 5  # 3 results + 2 failures; t-other was rejected
 
 
 def test_screener_of_another_run_gets_no_work(harness):

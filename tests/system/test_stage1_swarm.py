@@ -34,7 +34,29 @@ def _options(out_dir):
     return prof, {**prof["coordinator"], "profile": prof["name"], "out_dir": str(out_dir), "require_recorder": True}
 
 
-def run_swarm(tmp: Path, workers: int, kill_first_holder: bool = False):
+def inject_garbage(swarm: LocalSwarm) -> int:
+    """Publish malformed and misplaced payloads on the run's keys from the launcher's session;
+    returns how many."""
+    import zenoh
+
+    run = swarm.run_id
+    seq = M.Sequencer(run, "intruder")
+    bogus_result = M.TaskResult(header=seq.header(), task_id="no-such-task", kind="stage1.screen", attempt=1,
+                                worker_id="intruder", elapsed_s=0.0, data={"candidates": [], "n_problems": 0})
+    wrong_place = M.NodeStatus(header=seq.header(), node_id="intruder", role="screener", state="idle")
+    items = [
+        (f"kust/{run}/results/intruder", b"\x00\x01garbage"),
+        (f"kust/{run}/results/intruder", M.encode(wrong_place)),  # a valid message on the wrong key
+        (f"kust/{run}/results/intruder", M.encode(bogus_result)),  # well-formed, unknown task
+        (f"kust/{run}/failures/intruder", b"\xc1" * 64),
+        (f"kust/{run}/status/intruder", b"\x81\xa5_type\xa3bad"),
+    ]
+    for key, payload in items:
+        swarm.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    return len(items)
+
+
+def run_swarm(tmp: Path, workers: int, kill_first_holder: bool = False, inject: bool = False):
     """One stage-one run; returns (stage1.json bytes, mcap path, the launcher, killed node id)."""
     tmp.mkdir(parents=True, exist_ok=True)
     prof, opts = _options(tmp)
@@ -55,6 +77,8 @@ def run_swarm(tmp: Path, workers: int, kill_first_holder: bool = False):
     try:
         with swarm:
             swarm.add_tap(tap)
+            if inject:
+                inject_garbage(swarm)
             if kill_first_holder:
                 assert first_task.wait(TIMEOUT), "no task was ever assigned"
                 killed = holder[0]
@@ -149,10 +173,19 @@ def test_kust_inspect_reads_it_back_and_agrees_with_stage1_json(undisturbed):
     assert verify.returncode == 0, verify.stdout + verify.stderr
 
 
-def test_one_worker_gives_the_same_bytes(undisturbed, tmp_path):
+def test_one_worker_and_injected_garbage_give_the_same_bytes(undisturbed, tmp_path):
     data, *_ = undisturbed
-    data1, _, _, _ = run_swarm(tmp_path / "one", workers=1)
+    data1, mcap, _, _ = run_swarm(tmp_path / "one", workers=1, inject=True)
     assert data1 == data
+    by_topic = read_mcap(mcap)
+    # the coordinator rejected (and said so) the 4 payloads on keys it reads; the recorder kept the
+    # raw bytes of the undecodable ones and of the misplaced one on its rejected/raw channels
+    rejected = of_type(by_topic, M.Rejected)
+    assert len([r for r in rejected if r.node_id == "coordinator"]) == 4, [r.error for r in rejected]
+    assert {r.key.rsplit("/", 2)[-2] for r in rejected} == {"results", "failures", "status"}
+    raw = [k for k, v in by_topic.items() if "/rejected/raw/" in k for _ in v]
+    assert len(raw) == 4  # garbage, wrong type for its key, the \xc1 bytes, the broken map
+    assert of_type(by_topic, M.StageSummary)[0].n_results == len(of_type(by_topic, M.Task))
 
 
 def test_kill_9_of_a_worker_holding_a_task_changes_nothing(undisturbed, tmp_path):
