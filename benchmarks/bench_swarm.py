@@ -11,10 +11,10 @@ Measured in one run (the machine is noisy: compare ratios, not absolute figures)
 2. the pure work queue (nodes.workqueue) in-process: assign + complete per second.
 3. the swarm itself (LocalSwarm: coordinator, recorder, 1 or 2 screeners as processes) on stage-one
    grids cut into small tasks (~0.1-0.5 ms of compute), ~10 ms tasks and the default grid's tasks. From
-   the recording: per task, cycle = time from one Task assignment to the same worker's next one;
-   compute = the worker's own elapsed_s; overhead = cycle - compute (the query round trip, the reply,
-   decoding, encoding and publishing the result, the coordinator's bookkeeping). Target: overhead
-   < 5 % of compute for tasks >= 10 ms.
+   the Task and TaskResult messages: per worker, the time from its first assignment to its last result
+   minus its own compute (the elapsed_s it reports) is the runtime's overhead: query round trips not
+   hidden by prefetch, decoding, encoding and publishing, the coordinator's bookkeeping, and waiting
+   for CPU on a machine shared by 3-4 processes. Target: overhead < 5 % of compute for tasks >= 10 ms.
 """
 
 from __future__ import annotations
@@ -134,7 +134,6 @@ def bench_zenoh(n_queries=3000, n_pub=200_000) -> dict:
         t_all = time.perf_counter() - t0
         got = _count(s) - base
         pub.undeclare()
-        s.close()
     finally:
         child.terminate()
         child.wait(timeout=30)
@@ -172,25 +171,22 @@ def _analyse(msgs) -> dict:
     per_worker = defaultdict(list)
     for t in tasks:
         per_worker[t.worker_id].append(t)
-    cycles, computes, overheads = [], [], []
-    for ts in per_worker.values():
-        ts.sort(key=lambda t: t.header.send_time_ns)
-        for a, b in zip(ts, ts[1:]):
-            r = results.get((a.task_id, a.attempt))
-            if r is None:
-                continue
-            cycle = (b.header.send_time_ns - a.header.send_time_ns) / 1e9
-            cycles.append(cycle)
-            computes.append(r.elapsed_s)
-            overheads.append(cycle - r.elapsed_s)
+    computes, outside, spans = [], 0.0, 0.0
+    for wid, ts in per_worker.items():
+        rs = [results[(t.task_id, t.attempt)] for t in ts if (t.task_id, t.attempt) in results]
+        computes += [r.elapsed_s for r in rs]
+        first = min(t.header.send_time_ns for t in ts)
+        last = max(r.header.send_time_ns for r in rs)
+        span = (last - first) / 1e9  # this worker: its first assignment to its last result
+        spans += span
+        outside += span - sum(r.elapsed_s for r in rs)
     first = min(t.header.send_time_ns for t in tasks)
     last = max(r.header.send_time_ns for r in results.values())
     return {
         "tasks": len(tasks),
         "compute_ms_median": 1e3 * statistics.median(computes),
-        "overhead_ms_median": 1e3 * statistics.median(overheads),
-        "overhead_ms_mean": 1e3 * statistics.fmean(overheads),
-        "overhead_pct_of_compute": 100.0 * sum(overheads) / sum(computes),
+        "overhead_ms_per_task": 1e3 * outside / len(computes),
+        "overhead_pct_of_compute": 100.0 * outside / sum(computes),
         "first_task_to_last_result_s": (last - first) / 1e9,
         "tasks_per_s": len(tasks) / ((last - first) / 1e9),
     }
@@ -249,7 +245,7 @@ def main(argv=None) -> int:
     report["ratios"] = {
         "query_rtt_vs_anchor_165us": z["query_rtt_median_us"] / 165.0,
         "pub_rate_vs_anchor_150k": z["pub_rate_msg_s"] / 150_000.0,
-        "overhead_per_task_vs_measured_rtt": [s["overhead_ms_median"] * 1e3 / z["query_rtt_median_us"] for s in report["swarm"]],
+        "overhead_per_task_vs_measured_rtt": [s["overhead_ms_per_task"] * 1e3 / z["query_rtt_median_us"] for s in report["swarm"]],
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -261,7 +257,7 @@ def main(argv=None) -> int:
     print(f"work queue (pure): {report['workqueue']['assign_complete_per_s']:.0f} assign+complete/s")
     print(f"{'run':<14} {'workers':>7} {'tasks':>6} {'compute ms':>11} {'overhead ms':>12} {'overhead %':>11} {'tasks/s':>8} {'ovh/RTT':>8}")
     for s, ratio in zip(report["swarm"], report["ratios"]["overhead_per_task_vs_measured_rtt"]):
-        print(f"{s['label']:<14} {s['workers']:>7} {s['tasks']:>6} {s['compute_ms_median']:>11.2f} {s['overhead_ms_median']:>12.2f} "
+        print(f"{s['label']:<14} {s['workers']:>7} {s['tasks']:>6} {s['compute_ms_median']:>11.2f} {s['overhead_ms_per_task']:>12.2f} "
               f"{s['overhead_pct_of_compute']:>10.1f}% {s['tasks_per_s']:>8.0f} {ratio:>8.1f}")
     return 0
 

@@ -178,10 +178,10 @@ def test_one_worker_and_injected_garbage_give_the_same_bytes(undisturbed, tmp_pa
     data1, mcap, _, _ = run_swarm(tmp_path / "one", workers=1, inject=True)
     assert data1 == data
     by_topic = read_mcap(mcap)
-    # the coordinator rejected (and said so) the 4 payloads on keys it reads; the recorder kept the
-    # raw bytes of the undecodable ones and of the misplaced one on its rejected/raw channels
+    # the coordinator rejected (and said so) all 5 payloads, which are on keys it reads; the recorder
+    # kept the raw bytes of the 4 that are not valid messages for their key on its rejected/raw channels
     rejected = of_type(by_topic, M.Rejected)
-    assert len([r for r in rejected if r.node_id == "coordinator"]) == 4, [r.error for r in rejected]
+    assert len([r for r in rejected if r.node_id == "coordinator"]) == 5, [r.error for r in rejected]
     assert {r.key.rsplit("/", 2)[-2] for r in rejected} == {"results", "failures", "status"}
     raw = [k for k, v in by_topic.items() if "/rejected/raw/" in k for _ in v]
     assert len(raw) == 4  # garbage, wrong type for its key, the \xc1 bytes, the broken map
