@@ -209,8 +209,8 @@ def bench_swarm_run(label: str, stage1: dict, workers: int, record: bool = True)
         opts = {"stage1": stage1, "out_dir": tmp, "require_recorder": record, "retry_after_s": 0.01}
         swarm = LocalSwarm(f"bench-{uuid.uuid4().hex[:6]}", workers={"screener": workers}, coordinator_options=opts,
                            recorder_out=mcap, log_stream=None)
+        swarm.add_tap(tap)  # before start: workers pull tasks as soon as they are alive
         with swarm:
-            swarm.add_tap(tap)
             fin = swarm.wait_finished(1800)
             assert fin is not None and fin.status == "ok", fin
         problems = swarm.stop()

@@ -74,9 +74,9 @@ def run_swarm(tmp: Path, workers: int, kill_first_holder: bool = False, inject: 
     swarm = LocalSwarm(run_id, workers={"screener": workers}, coordinator_options=opts,
                        worker_options=prof["screener"], recorder_out=mcap, log_stream=log)
     killed = None
+    swarm.add_tap(tap)  # before start: workers pull tasks as soon as they are alive
     try:
         with swarm:
-            swarm.add_tap(tap)
             if inject:
                 inject_garbage(swarm)
             if kill_first_holder:
