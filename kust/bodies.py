@@ -54,11 +54,6 @@ class BodySet:
     def __len__(self):
         return len(self.names)
 
-    @property
-    def mean_motion(self) -> np.ndarray:
-        """Mean motion, rad/s."""
-        return self._n_rad_day / C.DAY
-
     def index(self, names) -> np.ndarray:
         """Row indices of ``names`` (a str or a sequence); raises KeyError naming the unknown body."""
         if isinstance(names, str):
@@ -68,8 +63,15 @@ class BodySet:
             try:
                 out[k] = self._index[nm]
             except KeyError:
-                raise UnknownBodyError(f"unknown body {nm!r} (expected one of the {len(self)} names of {self.source or 'the set'})") from None
+                raise UnknownBodyError(f"unknown body {nm!r} (expected {self.describe()})") from None
         return out
+
+    def describe(self) -> str:
+        """What names this set holds, for error messages."""
+        earth = EARTH in self._index
+        n = len(self) - (1 if earth else 0)
+        where = f" of {self.source}" if self.source else ""
+        return f"EARTH or one of the {n} asteroids{where}" if earth else f"one of the {n} names{where}"
 
     def __contains__(self, name) -> bool:
         return name in self._index
@@ -131,33 +133,37 @@ def parse_asteroid_file(path) -> BodySet:
     path = Path(path)
     names, rows = [], []
     seen = {}
-    with open(path, encoding="utf-8") as fh:
-        for lineno, line in enumerate(fh, start=1):
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            parts = s.split()
-            if len(parts) != len(_FIELDS):
-                missing = _FIELDS[len(parts)] if len(parts) < len(_FIELDS) else None
-                what = f"missing field {missing!r}" if missing else f"{len(parts) - len(_FIELDS)} extra field(s)"
-                raise BodyFileError(f"{path}:{lineno}: expected {len(_FIELDS)} fields {_FIELDS}, got {len(parts)} ({what})")
-            name = parts[0].strip("'\"")
-            if not name:
-                raise BodyFileError(f"{path}:{lineno}: field 'name': expected a non-empty name, got {parts[0]!r}")
-            if name in seen or name.upper() == EARTH:
-                why = f"duplicate of line {seen[name]}" if name in seen else "reserved for Earth"
-                raise BodyFileError(f"{path}:{lineno}: field 'name': {name!r} is {why}")
-            seen[name] = lineno
-            vals = [_parse_float(t, path, lineno, f) for t, f in zip(parts[1:], _FIELDS[1:])]
-            epoch, a, e, inc, lan, argp, m = vals
-            if not a > 0:
-                raise BodyFileError(f"{path}:{lineno}: field 'a_au': expected a > 0, got {a!r}")
-            if not 0 <= e < 1:
-                raise BodyFileError(f"{path}:{lineno}: field 'e': expected 0 <= e < 1, got {e!r}")
-            if not 0 <= inc <= 180:
-                raise BodyFileError(f"{path}:{lineno}: field 'i_deg': expected 0 <= i <= 180, got {inc!r}")
-            names.append(name)
-            rows.append(vals)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise BodyFileError(f"{path}:{line}: expected UTF-8 text, got byte {exc.object[exc.start]:#04x}") from None
+    for lineno, line in enumerate(text.split("\n"), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        if len(parts) != len(_FIELDS):
+            what = f"{len(_FIELDS) - len(parts)} missing" if len(parts) < len(_FIELDS) else f"{len(parts) - len(_FIELDS)} extra"
+            raise BodyFileError(f"{path}:{lineno}: expected {len(_FIELDS)} fields {_FIELDS}, got {len(parts)} ({what})")
+        name = parts[0].strip("'\"")
+        if not name:
+            raise BodyFileError(f"{path}:{lineno}: field 'name': expected a non-empty name, got {parts[0]!r}")
+        if name in seen or name.upper() == EARTH:
+            why = f"duplicate of line {seen[name]}" if name in seen else "reserved for Earth"
+            raise BodyFileError(f"{path}:{lineno}: field 'name': {name!r} is {why}")
+        seen[name] = lineno
+        vals = [_parse_float(t, path, lineno, f) for t, f in zip(parts[1:], _FIELDS[1:])]
+        epoch, a, e, inc, lan, argp, m = vals
+        if not a > 0:
+            raise BodyFileError(f"{path}:{lineno}: field 'a_au': expected a > 0, got {a!r}")
+        if not 0 <= e < 1:
+            raise BodyFileError(f"{path}:{lineno}: field 'e': expected 0 <= e < 1, got {e!r}")
+        if not 0 <= inc <= 180:
+            raise BodyFileError(f"{path}:{lineno}: field 'i_deg': expected 0 <= i <= 180, got {inc!r}")
+        names.append(name)
+        rows.append(vals)
     if not rows:
         raise BodyFileError(f"{path}: no bodies found (expected lines of {_FIELDS})")
     arr = np.array(rows, dtype=np.float64)

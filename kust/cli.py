@@ -52,7 +52,7 @@ def main(argv=None) -> int:
         return 2
     try:
         rc = args.func(args)
-    except (InputError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except InputError as exc:
         print(f"kust {name}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -60,6 +60,9 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: not an error of ours
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # a file that cannot be read or written: name it, no traceback
+        print(f"kust {name}: error: {exc}", file=sys.stderr)
+        return 2
     return int(rc or 0)
 
 

@@ -68,44 +68,15 @@ def state_from_basis(a, e, p, q, ma, mu, out_r, out_v):
 
 
 @njit(cache=True)
-def _elements_to_state_one(a, e, inc, lan, argp, ma, mu, out_r, out_v):
-    ea = solve_kepler_elliptic(ma, e)
-    ce, se = math.cos(ea), math.sin(ea)
-    b = a * math.sqrt(1.0 - e * e)
-    # perifocal position and velocity
-    xp = a * (ce - e)
-    yp = b * se
-    n = math.sqrt(mu / (a * a * a))
-    rdenom = 1.0 - e * ce
-    vxp = -a * n * se / rdenom
-    vyp = b * n * ce / rdenom
-    cO, sO = math.cos(lan), math.sin(lan)
-    cw, sw = math.cos(argp), math.sin(argp)
-    ci, si = math.cos(inc), math.sin(inc)
-    p11 = cO * cw - sO * sw * ci
-    p12 = -cO * sw - sO * cw * ci
-    p21 = sO * cw + cO * sw * ci
-    p22 = -sO * sw + cO * cw * ci
-    p31 = sw * si
-    p32 = cw * si
-    out_r[0] = p11 * xp + p12 * yp
-    out_r[1] = p21 * xp + p22 * yp
-    out_r[2] = p31 * xp + p32 * yp
-    out_v[0] = p11 * vxp + p12 * vyp
-    out_v[1] = p21 * vxp + p22 * vyp
-    out_v[2] = p31 * vxp + p32 * vyp
-
-
-@njit(cache=True)
-def _elements_to_state_serial(el, ma, mu, r, v):
+def _states_serial(el, p, q, ma, mu, r, v):
     for k in range(el.shape[0]):
-        _elements_to_state_one(el[k, 0], el[k, 1], el[k, 2], el[k, 3], el[k, 4], ma[k], mu, r[k], v[k])
+        state_from_basis(el[k, 0], el[k, 1], p[k], q[k], ma[k], mu, r[k], v[k])
 
 
 @njit(cache=True, parallel=True)
-def _elements_to_state_parallel(el, ma, mu, r, v):
+def _states_parallel(el, p, q, ma, mu, r, v):
     for k in prange(el.shape[0]):
-        _elements_to_state_one(el[k, 0], el[k, 1], el[k, 2], el[k, 3], el[k, 4], ma[k], mu, r[k], v[k])
+        state_from_basis(el[k, 0], el[k, 1], p[k], q[k], ma[k], mu, r[k], v[k])
 
 
 PARALLEL_THRESHOLD = 1024
@@ -124,8 +95,9 @@ def elements_to_state(elements, mean_anomaly, mu):
         raise ValueError(f"expected elements (n, 5) and mean_anomaly (n,), got {el.shape} and {ma.shape}")
     r = np.empty((el.shape[0], 3))
     v = np.empty((el.shape[0], 3))
-    kernel = _elements_to_state_parallel if el.shape[0] >= PARALLEL_THRESHOLD else _elements_to_state_serial
-    kernel(el, ma, float(mu), r, v)
+    p, q = perifocal_basis(el[:, 2], el[:, 3], el[:, 4])
+    kernel = _states_parallel if el.shape[0] >= PARALLEL_THRESHOLD else _states_serial
+    kernel(el, np.ascontiguousarray(p), np.ascontiguousarray(q), ma, float(mu), r, v)
     return r, v
 
 

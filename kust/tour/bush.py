@@ -32,8 +32,9 @@ from scipy.optimize import minimize
 from .. import bodies as B
 from .. import constants as C
 from ..errors import InputError
-from ..kepler import propagate
+from ..kepler import propagate_grid
 from ..lambert import izzo2015
+from .evaluate import leg_arcs, rocket_mass
 from .model import Event, Tour
 
 EXPAND_DEFAULTS = {
@@ -56,10 +57,6 @@ def _resolve(defaults, options, what):
     if unknown:
         raise InputError(f"{what}: unknown setting(s) {sorted(unknown)} (expected some of {sorted(defaults)})")
     return {**defaults, **options}
-
-
-def rocket_mass(dv_kms: float, m0: float = C.GTOC4_M0_KG) -> float:
-    return m0 * math.exp(-dv_kms / C.GTOC4_C_KMS)
 
 
 @dataclass(frozen=True)
@@ -87,7 +84,7 @@ class Branch:
 
     @property
     def mass_kg(self) -> float:
-        return rocket_mass(self.total_dv_kms)
+        return rocket_mass(C.GTOC4_M0_KG, self.total_dv_kms)
 
     @property
     def duration_days(self) -> float:
@@ -145,8 +142,7 @@ def close_approaches(branch: Branch, opts: dict, table: B.BodySet | None = None)
     t_k = branch.epochs[-1]
     dts = np.arange(opts["sample_days"], opts["horizon_days"] + 1e-9, opts["sample_days"])
     r_k, _ = table.state_at(table.index(branch.bodies[-1]), t_k)
-    rs, _ = propagate(np.repeat(r_k, len(dts), axis=0), np.repeat(np.array([branch.v_arr_kms[-1]]), len(dts), axis=0),
-                      dts * C.DAY, C.MU_SUN)
+    rs = propagate_grid(r_k, np.array([branch.v_arr_kms[-1]]), dts * C.DAY, C.MU_SUN)[0][0]
     n = len(table)
     ra, _ = table.state_at(np.repeat(np.arange(n), len(dts)), np.tile(t_k + dts, n))
     d = np.linalg.norm(ra.reshape(n, len(dts), 3) - rs[None, :, :], axis=2)
@@ -157,15 +153,6 @@ def close_approaches(branch: Branch, opts: dict, table: B.BodySet | None = None)
         close[table.index(b)[0]] = False
     rows = np.flatnonzero(close)
     return rows, dts[jmin[rows]]
-
-
-def _leg_velocities(table, names, epochs):
-    """Zero-revolution arcs of consecutive legs: (v_dep, v_arr, ok) with shapes (n, 3), (n, 3), (n,)."""
-    epochs = np.asarray(epochs, dtype=float)
-    r, _ = table.state_at(table.index(names), epochs)
-    tof = np.diff(epochs)
-    lam = izzo2015(r[:-1], r[1:], np.maximum(tof, 0.0) * C.DAY, C.MU_SUN)
-    return lam.v1[:, 0], lam.v2[:, 0], lam.ok[:, 0] & (tof > 0)
 
 
 def optimize_tail(branch: Branch, window: int, min_leg_days: float, table: B.BodySet | None = None) -> Branch:
@@ -181,13 +168,13 @@ def optimize_tail(branch: Branch, window: int, min_leg_days: float, table: B.Bod
     x_fixed = np.array(branch.epochs[: k + 1 - m])
     s = k - m  # index of the last fixed epoch: legs s+1..k are re-solved
     t_s = x_fixed[-1]
-    r_s, v_s = table.state_at(table.index(names[s]), t_s)
-    v_in = v_s[0] if s == 0 else np.array(branch.v_arr_kms[s - 1])
+    v_in = table.state_at(table.index(names[s]), t_s)[1][0] if s == 0 else np.array(branch.v_arr_kms[s - 1])
     seg_names = names[s:]
     t_max = branch.epochs[0] + C.GTOC4_MAX_DURATION_DAYS - 1e-6
 
     def parts(y):
-        v_dep, v_arr, ok = _leg_velocities(table, seg_names, np.concatenate([[t_s], y]))
+        _, _, v_dep, v_arr, ok = leg_arcs(table, seg_names, np.concatenate([[t_s], y]), 0)
+        v_dep, v_arr, ok = v_dep[:, 0], v_arr[:, 0], ok[:, 0]
         if not ok.all():
             return None
         dv = [float(np.linalg.norm(v_dep[0] - v_in))]
@@ -232,10 +219,10 @@ def optimize_tail(branch: Branch, window: int, min_leg_days: float, table: B.Bod
     return Branch(branch.bodies, epochs, vinf, dvs, varr)
 
 
-def expand(branch: Branch, options: dict | None = None, table: B.BodySet | None = None) -> list[Branch]:
-    """The children of a branch: one more asteroid each (see the module docstring)."""
+def expand(branch: Branch, options: dict | None = None) -> list[Branch]:
+    """The children of a branch: one more GTOC4 asteroid each (see the module docstring)."""
     opts = _resolve(EXPAND_DEFAULTS, options, "expand")
-    full = table or B.gtoc4_with_earth()
+    full = B.gtoc4_with_earth()
     asteroids = B.load_gtoc4()
     rows, t_close = close_approaches(branch, opts, asteroids)
     if len(rows) == 0:
@@ -297,7 +284,7 @@ def finalize(branch: Branch, table: B.BodySet | None = None) -> tuple[float, flo
     table = table or B.load_gtoc4()
     _, v = table.state_at(table.index(branch.bodies[-1]), branch.epochs[-1])
     dv = float(np.linalg.norm(v[0] - np.array(branch.v_arr_kms[-1])))
-    return dv, rocket_mass(branch.total_dv_kms + dv)
+    return dv, rocket_mass(C.GTOC4_M0_KG, branch.total_dv_kms + dv)
 
 
 def best_final(branches, table: B.BodySet | None = None):

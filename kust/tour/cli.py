@@ -132,8 +132,10 @@ def _grow(args) -> int:
 
 
 def _check_revs(args):
-    if args.max_revs < 0:
-        raise InputError(f"--max-revs: expected an integer >= 0, got {args.max_revs}")
+    from .evaluate import MAX_REVS
+
+    if not 0 <= args.max_revs <= MAX_REVS:
+        raise InputError(f"--max-revs: expected an integer in [0, {MAX_REVS}], got {args.max_revs}")
 
 
 def _evaluate(args) -> int:

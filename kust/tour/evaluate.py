@@ -77,7 +77,8 @@ class TourEvaluation:
         return self.status == 0 and not self.violations
 
     def to_dict(self) -> dict:
-        """The tour document with per-event dv and mass, the arcs and the totals added."""
+        """The tour document with per-event dv and mass, the arcs and the totals added (strict JSON:
+        quantities that could not be computed are null)."""
         doc = self.tour.to_dict()
         if self.launch_vinf_kms is not None:
             doc["launch"]["vinf_kms"] = list(self.launch_vinf_kms)
@@ -107,7 +108,17 @@ class TourEvaluation:
         doc["violations"] = [{"rule": v.rule, "message": v.message} for v in self.violations]
         doc["warnings"] = list(self.warnings)
         doc["status"] = self.status
-        return doc
+        return _nan_to_none(doc)
+
+
+def _nan_to_none(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_nan_to_none(v) for v in x]
+    return x
 
 
 def _column_meta(max_revs):
@@ -117,25 +128,26 @@ def _column_meta(max_revs):
     return meta
 
 
+MAX_REVS = 20
+"""Most revolutions per leg an evaluation considers (a GTOC4 leg of < 10 years around the Sun has fewer)."""
+
+
 def rocket_mass(m0, dv_kms, c_kms=C.GTOC4_C_KMS):
     """Mass after an impulse dv (km/s) by the rocket equation."""
     return m0 * math.exp(-dv_kms / c_kms)
 
 
-def chain_dv(v_earth, v_last, v_dep, v_arr, ok, launch_free=True):
+def chain_dv(v_earth, v_last, v_dep, v_arr, ok, rendezvous=True):
     """Least total impulse over the arc choices of a chain of legs, by dynamic programming.
 
     v_earth: (3,) Earth velocity at launch; v_last: (3,) velocity of the rendezvous body; v_dep, v_arr:
-    (n_legs, ncol, 3) arc end velocities; ok: (n_legs, ncol). The launch costs max(0, |v_inf| - 4 km/s)
-    (nothing when ``launch_free`` is False: v_inf given), each flyby the velocity jump, the rendezvous the
-    match to the body. Returns ``(total_dv, columns)``; total is inf when no chain of arcs exists.
+    (n_legs, ncol, 3) arc end velocities; ok: (n_legs, ncol). The launch costs max(0, |v_inf| - 4 km/s),
+    each flyby the velocity jump, the rendezvous (when ``rendezvous``) the match to the body.
+    Returns ``(total_dv, columns)``; total is inf when no chain of arcs exists.
     """
     n, ncol = ok.shape
     big = math.inf
-    if launch_free:
-        cost = np.maximum(0.0, np.linalg.norm(v_dep[0] - v_earth, axis=1) - C.GTOC4_VINF_MAX_KMS)
-    else:
-        cost = np.zeros(ncol)
+    cost = np.maximum(0.0, np.linalg.norm(v_dep[0] - v_earth, axis=1) - C.GTOC4_VINF_MAX_KMS)
     cost = np.where(ok[0], cost, big)
     back = np.zeros((n, ncol), dtype=np.int64)
     with np.errstate(invalid="ignore"):
@@ -145,7 +157,8 @@ def chain_dv(v_earth, v_last, v_dep, v_arr, ok, launch_free=True):
             total = np.where(np.isnan(total), big, total)
             back[j] = np.argmin(total, axis=0)
             cost = np.where(ok[j], total[back[j], np.arange(ncol)], big)
-        final = cost + np.where(ok[-1], np.linalg.norm(v_last[None, :] - v_arr[-1], axis=1), big)
+        arrive = np.linalg.norm(v_last[None, :] - v_arr[-1], axis=1) if rendezvous else np.zeros(ncol)
+        final = cost + np.where(ok[-1], arrive, big)
     final = np.where(np.isnan(final), big, final)
     cols = np.zeros(n, dtype=np.int64)
     cols[-1] = int(np.argmin(final))
@@ -169,8 +182,8 @@ def leg_arcs(table, names, epochs, max_revs):
 def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None) -> TourEvaluation:
     """Evaluate ``tour`` impulsively (see the module docstring). Never raises on a bad tour: the rules
     it breaks are listed in the result."""
-    if not isinstance(max_revs, int) or max_revs < 0:
-        raise ValueError(f"max_revs: expected an integer >= 0, got {max_revs!r}")
+    if not isinstance(max_revs, int) or not 0 <= max_revs <= MAX_REVS:
+        raise ValueError(f"max_revs: expected an integer in [0, {MAX_REVS}], got {max_revs!r}")
     table = table or B.gtoc4_with_earth()
     violations: list[Violation] = []
     warnings: list[str] = []
@@ -212,8 +225,8 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
     r, v, v_dep, v_arr, ok = leg_arcs(table, names, epochs, max_revs)
 
     miss = 0.0
-    vinf_given = tour.launch_vinf_kms is not None
-    if vinf_given and tofs[0] > 0:
+    propagated = tour.launch_vinf_kms is not None and tofs[0] > 0
+    if propagated:
         v_launch = v[0] + np.asarray(tour.launch_vinf_kms)
         rp, vp = propagate(r[:1], v_launch[None, :], np.array([tofs[0] * C.DAY]), C.MU_SUN)
         miss = float(np.linalg.norm(rp[0] - r[1]))
@@ -224,7 +237,7 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
         if not miss <= C.GTOC4_POS_TOL_KM:  # NaN: the propagation failed
             violations.append(Violation("flyby_position", f"with the given launch v_inf the first leg misses {evs[0].body} by {miss:.1f} km (> {C.GTOC4_POS_TOL_KM} km)"))
 
-    final_cost, cols = chain_dv(v[0], v[-1], v_dep, v_arr, ok, launch_free=not vinf_given)
+    final_cost, cols = chain_dv(v[0], v[-1], v_dep, v_arr, ok)
     if not math.isfinite(final_cost):
         bad = [k for k in range(n) if not ok[k].any()]
         for k in bad:
@@ -237,12 +250,10 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
 
     vinf_vec = v_dep[0, cols[0]] - v[0]
     vinf_norm = float(np.linalg.norm(vinf_vec))
-    dv_launch = 0.0 if vinf_given else max(0.0, vinf_norm - C.GTOC4_VINF_MAX_KMS)
+    # the impulsive model charges a launch excess over 4 km/s as dv_E, whether v_inf is given or solved for
+    dv_launch = max(0.0, vinf_norm - C.GTOC4_VINF_MAX_KMS)
     if vinf_norm > C.GTOC4_VINF_MAX_KMS:
-        if vinf_given:
-            violations.append(Violation("launch_vinf", f"|v_inf| = {vinf_norm:.6f} km/s exceeds {C.GTOC4_VINF_MAX_KMS} km/s"))
-        else:
-            warnings.append(f"launch |v_inf| = {vinf_norm:.6f} km/s exceeds {C.GTOC4_VINF_MAX_KMS} km/s: the excess is charged as dv_E = {dv_launch:.6f} km/s")
+        warnings.append(f"launch |v_inf| = {vinf_norm:.6f} km/s exceeds {C.GTOC4_VINF_MAX_KMS} km/s: the excess is charged as dv_E = {dv_launch:.6f} km/s")
     mass = rocket_mass(C.GTOC4_M0_KG, dv_launch)
     launch_mass = mass
     results = []
@@ -250,7 +261,7 @@ def evaluate_tour(tour: Tour, max_revs: int = 2, table: B.BodySet | None = None)
     for j, e in enumerate(evs):
         c = cols[j]
         revs, branch = meta[c]
-        if j == 0 and vinf_given:
+        if j == 0 and propagated:
             revs, branch = 0, "propagated"
         arc = Arc(revs, branch, tuple(map(float, v_dep[j, c])), tuple(map(float, v_arr[j, c])), miss if branch == "propagated" else 0.0)
         if j + 1 < n:

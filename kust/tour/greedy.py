@@ -19,9 +19,13 @@ from ..lambert import izzo2015
 from .model import Event, Tour
 
 
-def _screen(table, idx_from, t_from, v_in, tofs_days, exclude, rendezvous):
-    """Best (dv, body index, tof) of a leg from row ``idx_from`` at ``t_from`` to any other row."""
+def _screen(table, idx_from, t_from, v_in, tofs_days, exclude, rendezvous, t_limit=np.inf):
+    """Best (dv, body index, tof, arrival velocity) of a leg from row ``idx_from`` at ``t_from`` to any
+    other row, arriving before ``t_limit`` (MJD); None when no leg fits."""
     n = len(table)
+    tofs_days = [t for t in tofs_days if t_from + t < t_limit]
+    if not tofs_days:
+        return None
     cand = np.array([k for k in range(n) if k not in exclude], dtype=np.int64)
     bi, ti = np.meshgrid(cand, np.asarray(tofs_days, dtype=float), indexing="ij")
     bi, ti = bi.ravel(), ti.ravel()
@@ -56,8 +60,12 @@ def greedy_tour(n_events: int, launch_mjds, launch_tofs_days=(20, 30, 40, 50, 60
     visited = {earth, body}
     t = launch + tof
     events = [(body, t)]
+    t_limit = launch + C.GTOC4_MAX_DURATION_DAYS
     for k in range(1, n_events):
-        _, body, tof, v_arr = _screen(table, body, t, v_arr, leg_tofs_days, visited, rendezvous=k == n_events - 1)
+        found = _screen(table, body, t, v_arr, leg_tofs_days, visited, rendezvous=k == n_events - 1, t_limit=t_limit)
+        if found is None:
+            raise ValueError(f"greedy_tour: no leg {k + 1} fits in the {C.GTOC4_MAX_DURATION_DAYS}-day limit")
+        _, body, tof, v_arr = found
         visited.add(body)
         t += tof
         events.append((body, t))

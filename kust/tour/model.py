@@ -53,8 +53,13 @@ class Tour:
 
 
 def _number(value, where):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{where}: expected a finite number, got {value!r}")
+    try:
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(float(value))
+    except OverflowError:  # an integer too large for a float
+        ok = False
+    if not ok:
+        text = repr(value)
+        raise InputError(f"{where}: expected a finite number, got {text if len(text) < 40 else text[:37] + '...'}")
     return float(value)
 
 
@@ -106,4 +111,6 @@ def read_tour(path) -> Tour:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}") from None
+    except ValueError as exc:  # e.g. an integer literal beyond Python's digit limit
+        raise InputError(f"{path}: not valid JSON: {exc}") from None
     return tour_from_dict(data, str(path))

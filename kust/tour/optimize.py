@@ -82,23 +82,28 @@ def optimize_epochs(tour: Tour, max_revs: int = 2, min_leg_days: float = 1.0, ma
     A, b = np.array(rows), np.array(rhs)
     cons = [{"type": "ineq", "fun": lambda x: A @ x - b, "jac": lambda x: A}]
     start = np.clip(x0, np.where(np.isfinite(lo), lo, x0), np.where(np.isfinite(hi), hi, x0))
-    initial = evaluate_tour(tour, max_revs, table).total_dv_kms
+    start_tour = replace(tour, launch_vinf_kms=None)  # v_inf is an output here: score the input the same way
+    start_eval = evaluate_tour(start_tour, max_revs, table)
+    initial = start_eval.total_dv_kms
     best_x, best_f = start, objective(start)
+    best_ok = bool(np.all(A @ start - b >= -1e-7))
     nit, status, message, success = 0, 0, "", False
     for _ in range(max(1, rounds)):
         res = minimize(objective, best_x, method="SLSQP", bounds=list(zip(lo, hi)), constraints=cons,
                        options={"maxiter": 200, "ftol": 1e-10, "eps": 1e-4})
         nit += int(res.nit)
         feasible = np.all(A @ res.x - b >= -1e-7) and np.all(res.x >= lo - 1e-9) and np.all(res.x <= hi + 1e-9)
-        improved = feasible and res.fun < best_f - 1e-9
-        if feasible and res.fun <= best_f:
-            best_x, best_f = res.x, float(res.fun)
+        # a point inside the rules beats any point outside them, whatever its dv
+        improved = feasible and (not best_ok or res.fun < best_f - 1e-9)
+        if improved:
+            best_x, best_f, best_ok = res.x, float(res.fun), True
         status, message, success = int(res.status), str(res.message), bool(res.success) or success
         if not improved:
             break
-    new_events = tuple(replace(e, mjd=float(t)) for e, t in zip(tour.events, best_x[1:]))
-    out = Tour(float(best_x[0]), tuple(Event(e.body, e.mjd, e.kind) for e in new_events), None, tour.problem, tour.source)
+    out = Tour(float(best_x[0]), tuple(Event(e.body, float(t), e.kind) for e, t in zip(tour.events, best_x[1:])), None,
+               tour.problem, tour.source)
     ev = evaluate_tour(out, max_revs, table)
-    if ev.total_dv_kms > initial:  # never hand back something worse than the input
-        out, ev = replace(tour, launch_vinf_kms=None), evaluate_tour(replace(tour, launch_vinf_kms=None), max_revs, table)
+    # never hand back something worse than the input: fewer broken rules first, then less dv
+    if (len(start_eval.violations), start_eval.total_dv_kms) < (len(ev.violations), ev.total_dv_kms):
+        out, ev, success, message = start_tour, start_eval, False, f"kept the input ({message})"
     return EpochOptimization(out, ev, float(initial), float(ev.total_dv_kms), success, status, message, nit, nfev)

@@ -57,6 +57,27 @@ def test_energy_and_period():
     np.testing.assert_allclose(energy, -C.MU_SUN / (2 * a), rtol=1e-12)
 
 
+def test_ephemeris_moves_forward_in_time_like_kepler_propagation():
+    from kust.kepler import propagate
+
+    ast = bodies.load_gtoc4()
+    idx = np.arange(0, 1436, 3)
+    for t0, dt in ((57100.0, 37.25), (59000.0, -400.0), (60500.0, 3000.0)):
+        r0, v0 = ast.state_at(idx, t0)
+        r1, v1 = ast.state_at(idx, t0 + dt)
+        rp, vp = propagate(r0, v0, dt * C.DAY, C.MU_SUN)
+        np.testing.assert_allclose(r1, rp, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(v1, vp, rtol=0, atol=1e-9)
+
+
+def test_earth_a_quarter_year_later_by_hand():
+    # Earth's mean motion is ~0.9856 deg/day; near-circular: true longitude advances ~90 deg in ~91.3 days
+    t0 = C.EARTH_ELEMENTS["epoch_mjd"]
+    (r0, r1), _ = bodies.state("EARTH", [t0, t0 + C.YEAR / 4])
+    ang = math.degrees(math.atan2(np.cross(r0, r1)[2], np.dot(r0, r1)))
+    assert 88.0 < ang < 92.0
+
+
 def test_kepler_equation_solver_high_eccentricity():
     rng = np.random.default_rng(7)
     for e in (0.0, 0.3, 0.9, 0.999):
@@ -97,7 +118,7 @@ def test_unknown_name_is_a_clear_error():
     "text, expect",
     [
         (ROW.replace("4.8768310678e-01", "0.48x"), r"bad\.txt:3: field 'e': expected a number, got '0.48x'"),
-        (ROW.rsplit(maxsplit=1)[0] + "\n", r"bad\.txt:3: expected 8 fields .* got 7 \(missing field 'm_deg'\)"),
+        (ROW.rsplit(maxsplit=1)[0] + "\n", r"bad\.txt:3: expected 8 fields .* got 7 \(1 missing\)"),
         (ROW + ROW, r"bad\.txt:4: field 'name': '1580' is duplicate of line 3"),
         (ROW.replace("4.8768310678e-01", "1.5"), r"bad\.txt:3: field 'e': expected 0 <= e < 1, got 1\.5"),
         (ROW.replace("2.19680337539e+00", "nan"), r"bad\.txt:3: field 'a_au': expected a finite number"),
@@ -108,6 +129,13 @@ def test_malformed_file_names_file_line_and_field(tmp_path, text, expect):
     path = tmp_path / "bad.txt"
     path.write_text("# header\n# columns\n" + text)
     with pytest.raises(bodies.BodyFileError, match=expect):
+        bodies.parse_asteroid_file(path)
+
+
+def test_non_utf8_file_names_line(tmp_path):
+    path = tmp_path / "bin.txt"
+    path.write_bytes(b"# header\n" + ROW.encode() + b"'x\xff'  54800 1 0.1 1 1 1 1\n")
+    with pytest.raises(bodies.BodyFileError, match=r"bin\.txt:3: expected UTF-8 text"):
         bodies.parse_asteroid_file(path)
 
 

@@ -35,7 +35,7 @@ def test_arcs_hit_the_bodies_and_the_bookkeeping_adds_up():
     # each arc, propagated from its departure body with its departure velocity, reaches the next body
     for k, ev in enumerate(res.events):
         rp, vp = propagate(r[k : k + 1], np.array([ev.arc.v_dep_kms]), (epochs[k + 1] - epochs[k]) * C.DAY, C.MU_SUN)
-        assert np.linalg.norm(rp[0] - r[k + 1]) < 1e-6 * np.linalg.norm(r[k + 1])
+        assert np.linalg.norm(rp[0] - r[k + 1]) < 1e-9 * np.linalg.norm(r[k + 1])
         np.testing.assert_allclose(vp[0], ev.arc.v_arr_kms, rtol=1e-7)
     # dv at each flyby is the velocity jump between arcs; rendezvous matches the body
     for k in range(2):
@@ -76,7 +76,7 @@ def test_given_launch_vinf_is_propagated_and_its_miss_checked():
     vinf = list(base.launch_vinf_kms)
     same = evaluate_tour(_tour(59000.0, [("1580", 59150.0), ("1620", 59400.0), ("1943", 59700.0)], vinf_kms=vinf), max_revs=0)
     assert same.events[0].arc.branch == "propagated" and same.events[0].arc.miss_km < 1.0
-    assert same.total_dv_kms == pytest.approx(base.total_dv_kms - base.launch_dv_kms, abs=1e-6)
+    assert same.total_dv_kms == pytest.approx(base.total_dv_kms, abs=1e-6)  # the excess is charged either way
     off = evaluate_tour(_tour(59000.0, [("1580", 59150.0), ("1620", 59400.0), ("1943", 59700.0)], vinf_kms=[vinf[0] + 0.01, vinf[1], vinf[2]]))
     assert any(v.rule == "flyby_position" for v in off.violations)
 
@@ -95,6 +95,50 @@ def test_given_launch_vinf_is_propagated_and_its_miss_checked():
 def test_each_broken_rule_is_reported(launch, events, rule):
     res = evaluate_tour(_tour(launch, events))
     assert rule in {v.rule for v in res.violations}, res.violations
+
+
+@pytest.mark.parametrize(
+    "launch, last, broken",
+    [(57023.0, 57400.0, {"launch_window"}), (61041.0, 61300.0, {"launch_window"}), (57023.000001, 57400.0, set()),
+     (57100.0, 57100.0 + 3652.5, {"duration"}), (57100.0, 57100.0 + 3652.4, set())],
+)
+def test_rule_boundaries_are_strict(launch, last, broken):
+    res = evaluate_tour(_tour(launch, [("1580", launch + 200.0), ("1620", last)]), max_revs=0)
+    assert {v.rule for v in res.violations} & {"launch_window", "duration"} == broken
+
+
+def test_evaluated_output_round_trips_even_with_a_launch_excess(tmp_path):
+    # a hard first leg: |v_inf| > 4 km/s, charged as dv_E; the written file (with launch.vinf_kms) scores the same
+    res = evaluate_tour(_tour(59000.0, [("1580", 59030.0), ("1620", 59400.0)]), max_revs=0)
+    vin = np.linalg.norm(res.launch_vinf_kms)
+    assert vin > 4.0 and res.launch_dv_kms == pytest.approx(vin - 4.0) and res.warnings
+    out = tmp_path / "round.json"
+    out.write_text(json.dumps(res.to_dict()))
+    again = evaluate_tour(read_tour(out), max_revs=0)
+    assert again.events[0].arc.branch == "propagated" and again.events[0].arc.miss_km < 1.0
+    assert again.launch_dv_kms == pytest.approx(res.launch_dv_kms, abs=1e-9)
+    assert again.total_dv_kms == pytest.approx(res.total_dv_kms, abs=1e-6)
+    assert {v.rule for v in again.violations} == {v.rule for v in res.violations}
+
+
+def test_unevaluable_tour_writes_strict_json():
+    res = evaluate_tour(_tour(59000.0, [("NOPE", 59100.0)]))
+    text = json.dumps(res.to_dict(), allow_nan=False)  # raises on NaN
+    assert json.loads(text)["totals"]["final_mass_kg"] is None
+
+
+def test_max_revs_is_bounded():
+    with pytest.raises(ValueError, match=r"max_revs: expected an integer in \[0, 20\]"):
+        evaluate_tour(SHORT, max_revs=5000)
+
+
+def test_huge_integers_are_input_errors(tmp_path):
+    with pytest.raises(InputError, match=r"launch\.mjd'?: expected a finite number"):
+        tour_from_dict({"format": "kust.tour/1", "launch": {"mjd": 10**400}, "events": [{"body": "a", "mjd": 2.0}]})
+    p = tmp_path / "big.json"
+    p.write_text('{"format": "kust.tour/1", "launch": {"mjd": 1' + "0" * 5000 + "}}")
+    with pytest.raises(InputError, match="big.json: not valid JSON"):
+        read_tour(p)
 
 
 def test_last_event_must_be_a_rendezvous():
@@ -155,6 +199,10 @@ def test_cli_errors_are_clear(tmp_path):
     assert res.returncode == 1 and "unknown_body: 'NOPE' is not a GTOC4 asteroid" in res.stdout
     res = _kust("tour", "evaluate", str(tmp_path / "missing.json"))
     assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
+    res = _kust("tour", "evaluate", str(bad / "x.json"))  # a path through a file
+    assert res.returncode == 2 and "x.json" in res.stderr and "Traceback" not in res.stderr
+    res = _kust("tour", "evaluate", "--example", "--max-revs", "5000")
+    assert res.returncode == 2 and "--max-revs: expected an integer in [0, 20]" in res.stderr
 
 
 def test_shipped_example_is_rebuilt_by_the_greedy_builder(tmp_path):

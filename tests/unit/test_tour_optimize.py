@@ -44,13 +44,34 @@ def test_bounded_shift_and_rules_respected(example):
     assert opt.total_dv_kms <= opt.initial_dv_kms
 
 
-def test_duration_rule_is_a_constraint():
-    # a tour already at the duration limit may not be stretched
-    t = Tour(57100.0, (Event("1580", 58000.0, "flyby"), Event("1620", 57100.0 + 3652.0, "rendezvous")))
-    opt = optimize_epochs(t, max_revs=1)
+def _stretch_wanted():
+    """A tour at the duration limit whose dv falls if its rendezvous is moved later (so the limit binds)."""
+    for body in ("1620", "1943", "2008TC3", "1580"):
+        for t1 in (58000.0, 58200.0, 58400.0):
+            t = Tour(57100.0, (Event("2006QV89", t1, "flyby"), Event(body, 57100.0 + 3652.0, "rendezvous")))
+            later = Tour(57100.0, (Event("2006QV89", t1, "flyby"), Event(body, 57100.0 + 3662.0, "rendezvous")))
+            # the later tour breaks the duration rule but is cheaper: an unconstrained optimiser would go there
+            if evaluate_tour(later, max_revs=0).total_dv_kms < evaluate_tour(t, max_revs=0).total_dv_kms - 1e-3:
+                return t
+    raise AssertionError("no test tour found whose dv decreases beyond the duration limit")
+
+
+def test_duration_rule_is_an_active_constraint():
+    t = _stretch_wanted()
+    opt = optimize_epochs(t, max_revs=0, max_shift_days=30.0)
     x = opt.tour.epochs
     assert x[-1] - x[0] < C.GTOC4_MAX_DURATION_DAYS
-    assert opt.total_dv_kms <= opt.initial_dv_kms + 1e-12
+    assert x[-1] - x[0] > C.GTOC4_MAX_DURATION_DAYS - 1.0  # pressed against the limit
+    assert "duration" not in {v.rule for v in opt.evaluation.violations}
+    assert opt.total_dv_kms < opt.initial_dv_kms
+
+
+def test_a_tour_outside_the_launch_window_is_repaired():
+    t = Tour(56900.0, (Event("1580", 57200.0, "flyby"), Event("1620", 57600.0, "rendezvous")))
+    assert "launch_window" in {v.rule for v in evaluate_tour(t).violations}
+    opt = optimize_epochs(t, max_revs=0)
+    assert C.GTOC4_LAUNCH_MIN_MJD < opt.tour.launch_mjd < C.GTOC4_LAUNCH_MAX_MJD
+    assert "launch_window" not in {v.rule for v in opt.evaluation.violations}
 
 
 def test_cli_optimize(tmp_path):
