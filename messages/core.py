@@ -364,7 +364,37 @@ def _fast_checker(kind: _Kind, meta: dict):
             return v
         return check
     if tag == "list":
-        item = _fast_checker(kind.item, {k: meta.get(k) for k in ("ge", "gt", "le", "lt", "finite", "ident")})
+        item_meta = {k: meta.get(k) for k in ("ge", "gt", "le", "lt", "finite", "ident")}
+        item_tag = kind.item.tag
+        if item_tag in ("float", "str") and not (item_tag == "str" and meta.get("ident")):
+            # whole-list checks at C speed (map/set/min/max); anything unusual takes the precise path
+            want = float if item_tag == "float" else str
+            finite = item_tag == "float" and meta.get("finite", True)
+            if bounded and not finite:
+                want = None  # NaN defeats min/max: check item by item
+            if want is not None:
+                def check(v):
+                    if type(v) is list:
+                        v = tuple(v)
+                    elif type(v) is not tuple:
+                        raise _Fallback
+                    if (length is not None and len(v) != length) or (max_length is not None and len(v) > max_length):
+                        raise _Fallback
+                    if not v:
+                        return v
+                    types_ = set(map(type, v))
+                    if len(types_) != 1 or want not in types_:
+                        raise _Fallback
+                    if finite and not all(map(math.isfinite, v)):
+                        raise _Fallback
+                    if bounded:
+                        lo, hi = min(v), max(v)
+                        if (ge is not None and lo < ge) or (gt is not None and lo <= gt) or \
+                                (le is not None and hi > le) or (lt is not None and hi >= lt):
+                            raise _Fallback
+                    return v
+                return check
+        item = _fast_checker(kind.item, item_meta)
         if item is None:
             return None
 
@@ -407,7 +437,6 @@ def _checkers_of(cls) -> tuple:
     cached = cls.__dict__.get("_kust_checkers")
     if cached is not None:
         return cached
-    tname = _type_name(cls)
     out = tuple((f.name, _fast_checker(f.kind, f.meta), f) for f in _fields_of(cls))
     setattr(cls, "_kust_checkers", out)
     return out
@@ -516,23 +545,131 @@ def _to_wire(value):
     return value
 
 
+_MISSING = object()
+
+
+def _plan_of(cls) -> tuple:
+    """What _from_map needs, computed once per class."""
+    plan = cls.__dict__.get("_kust_plan")
+    if plan is None:
+        rows = tuple((name, fast, f.required, f.default, f.factory, f) for name, fast, f in _checkers_of(cls))
+        has_check = getattr(cls, "_check") is not _Validated._check
+        plan = (_type_name(cls), issubclass(cls, Message), getattr(cls, "TYPE", ""), rows, has_check)
+        setattr(cls, "_kust_plan", plan)
+    return plan
+
+
+def _compiled_of(cls):
+    """A generated function map -> message for the common case (raises _Fallback on anything unusual).
+
+    It performs exactly the checks of the fast checkers, inlined (no per-field calls for scalars), and is
+    always backed by :func:`_from_map`, which re-does a payload it refuses and names the problem.
+    """
+    fn = cls.__dict__.get("_kust_compiled")
+    if fn is not None:
+        return fn
+    tname, is_message, type_name, rows, has_check = _plan_of(cls)
+    ns = {"F": _Fallback, "MISSING": _MISSING, "FORB": _ID_FORBIDDEN, "IMIN": _INT_MIN, "IMAX": _INT_MAX,
+          "isfinite": math.isfinite, "new": object.__new__, "CLS": cls}
+    lines = ["def compiled(data):", "    if type(data) is not dict:", "        raise F", "    get = data.get"]
+    if is_message:
+        ns["TYPE"] = type_name
+        lines += ["    if get('_type') != TYPE:", "        raise F"]
+    lines.append("    out = {}")
+    for i, (name, fast, required, default, factory, f) in enumerate(rows):
+        kind, meta = f.kind, f.meta
+        lines.append(f"    v = get({name!r}, MISSING)")
+        lines.append("    if v is MISSING:")
+        if required:
+            lines.append("        raise F")
+        elif factory is not None:
+            ns[f"FACT{i}"] = factory
+            lines.append(f"        v = FACT{i}()")
+        else:
+            ns[f"DEF{i}"] = default
+            lines.append(f"        v = DEF{i}")
+        lines.append("    else:")
+        body = _inline_check(kind, meta, fast, i, ns)
+        lines += ["        " + b for b in body] if body else ["        pass"]
+        lines.append(f"    out[{name!r}] = v")
+    lines += ["    obj = new(CLS)", "    obj.__dict__.update(out)"]
+    if has_check:
+        lines.append("    obj._check()")
+    lines.append("    return obj")
+    exec("\n".join(lines), ns)  # noqa: S102 - source built above from the class's own field table
+    fn = ns["compiled"]
+    setattr(cls, "_kust_compiled", fn)
+    return fn
+
+
+def _inline_check(kind: _Kind, meta: dict, fast, i: int, ns: dict) -> list:
+    """Source lines checking ``v`` (may rebind it); raise F when the precise path must decide."""
+    tag = kind.tag
+    ge, gt, le, lt = meta.get("ge"), meta.get("gt"), meta.get("le"), meta.get("lt")
+    out = []
+    simple = not meta.get("choices") and meta.get("length") is None and meta.get("max_length") is None
+    if tag == "str" and simple:
+        if meta.get("ident"):
+            return ["if type(v) is not str or not v or not FORB.isdisjoint(v):", "    raise F"]
+        return ["if type(v) is not str:", "    raise F"]
+    if tag == "bool":
+        return ["if type(v) is not bool:", "    raise F"]
+    if tag in ("int", "float") and simple:
+        want = tag
+        out = [f"if type(v) is not {want}:", "    raise F"]
+        if tag == "int":
+            out += ["if v < IMIN or v > IMAX:", "    raise F"]
+        finite = tag == "float" and meta.get("finite", True)
+        if finite:
+            out += ["if not isfinite(v):", "    raise F"]
+        conds = []
+        for bound, op in ((ge, "<"), (gt, "<="), (le, ">"), (lt, ">=")):
+            if bound is not None:
+                ns[f"B{i}_{len(conds)}"] = bound
+                conds.append(f"v {op} B{i}_{len(conds)}")
+        if conds:
+            test = " or ".join(conds)
+            out += [f"if {test}:" if finite or tag == "int" else f"if v == v and ({test}):", "    raise F"]
+        return out
+    if tag == "literal" and all(type(x) is str for x in kind.values):
+        ns[f"VALS{i}"] = frozenset(kind.values)
+        return [f"if type(v) is not str or v not in VALS{i}:", "    raise F"]
+    if tag == "message":
+        ns[f"SUB{i}"] = _compiled_of(kind.cls)
+        ns[f"SUBCLS{i}"] = kind.cls
+        return ["if type(v) is dict:", f"    v = SUB{i}(v)", f"elif type(v) is not SUBCLS{i}:", "    raise F"]
+    if fast is not None:
+        ns[f"FAST{i}"] = fast
+        return [f"v = FAST{i}(v)"]
+    return ["raise F"]
+
+
 def _from_map(cls, data: dict, with_type: bool = True):
-    tname = _type_name(cls)
-    if not isinstance(data, dict):
+    if with_type:
+        try:
+            return _compiled_of(cls)(data)
+        except _Fallback:
+            pass
+    return _from_map_precise(cls, data, with_type)
+
+
+def _from_map_precise(cls, data: dict, with_type: bool = True):
+    tname, is_message, type_name, rows, has_check = _plan_of(cls)
+    if type(data) is not dict:
         raise MessageError(tname, "", f"expected a map, got {_kind(data)}")
-    if with_type and issubclass(cls, Message):
+    if with_type and is_message:
         got = data.get("_type")
-        if got != cls.TYPE:
-            raise MessageError(tname, "_type", f"expected {cls.TYPE!r}, got {_short(got)}")
+        if got != type_name:
+            raise MessageError(tname, "_type", f"expected {type_name!r}, got {_short(got)}")
     # Same checks as construction (__post_init__), without the cost of the frozen dataclass __init__.
     values = {}
-    for name, fast, f in _checkers_of(cls):
-        if name in data:
-            value = data[name]
-        elif f.required:
-            raise MessageError(tname, name, "required field is missing")
-        else:
-            values[name] = f.factory() if f.factory is not None else f.default
+    get = data.get
+    for name, fast, required, default, factory, f in rows:
+        value = get(name, _MISSING)
+        if value is _MISSING:
+            if required:
+                raise MessageError(tname, name, "required field is missing")
+            values[name] = factory() if factory is not None else default
             continue
         if fast is not None:
             try:
@@ -543,7 +680,8 @@ def _from_map(cls, data: dict, with_type: bool = True):
         values[name] = _check_value(tname, name, f.kind, value, f.meta)
     obj = object.__new__(cls)
     obj.__dict__.update(values)
-    obj._check()
+    if has_check:
+        obj._check()
     return obj
 
 
@@ -689,32 +827,39 @@ def decode(payload, expected: type | None = None, max_size: int | None = None) -
     ``expected``: the class the payload must be (another type is an error). ``max_size``: the size limit
     in bytes (default MAX_PAYLOAD).
     """
-    limit = MAX_PAYLOAD if max_size is None else max_size
-    if isinstance(payload, (bytearray, memoryview)):
-        payload = bytes(payload)
-    if not isinstance(payload, bytes):
-        raise MessageError(_type_name(expected) if expected is not None else "?", "", f"expected payload bytes, got {_kind(payload)}")
-
-    def want() -> str:
-        return _type_name(expected) if expected is not None else _peek_type(payload)
-
-    if len(payload) > limit:
-        raise MessageError(want(), "", f"expected a payload of at most {limit} bytes, got {len(payload)}")
+    if type(payload) is not bytes:
+        if isinstance(payload, (bytearray, memoryview)):
+            payload = bytes(payload)
+        else:
+            raise MessageError(_type_name(expected) if expected is not None else "?", "", f"expected payload bytes, got {_kind(payload)}")
+    if len(payload) > (MAX_PAYLOAD if max_size is None else max_size):
+        raise MessageError(_want(expected, payload), "", f"expected a payload of at most {MAX_PAYLOAD if max_size is None else max_size} bytes, got {len(payload)}")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        data = _unpackb(payload, raw=False, strict_map_key=False)
     except msgpack.ExtraData:
-        raise MessageError(want(), "", "expected one msgpack object, got trailing bytes") from None
+        raise MessageError(_want(expected, payload), "", "expected one msgpack object, got trailing bytes") from None
     except Exception as exc:  # truncated, invalid UTF-8, invalid msgpack: msgpack raises several kinds
-        raise MessageError(want(), "", f"expected valid msgpack, got an undecodable payload ({type(exc).__name__}: {exc})") from None
+        raise MessageError(_want(expected, payload), "", f"expected valid msgpack, got an undecodable payload ({type(exc).__name__}: {exc})") from None
     if type(data) is not dict:
-        raise MessageError(want(), "", f"expected a msgpack map, got {_kind(data)}")
+        raise MessageError(_want(expected, payload), "", f"expected a msgpack map, got {_kind(data)}")
     tname = data.get("_type")
-    cls = REGISTRY.get(tname) if isinstance(tname, str) else None
+    cls = REGISTRY.get(tname) if type(tname) is str else None
     if cls is None:
-        raise MessageError(want(), "_type", f"expected a known type name (one of the {len(REGISTRY)} in messages.REGISTRY, e.g. 'kust.Task/1'), got {_short(tname)}")
+        raise MessageError(_want(expected, payload), "_type", f"expected a known type name (one of the {len(REGISTRY)} in messages.REGISTRY, e.g. 'kust.Task/1'), got {_short(tname)}")
     if expected is not None and cls is not expected:
-        raise MessageError(want(), "_type", f"expected {want()!r}, got {tname!r}")
-    return _from_map(cls, data)
+        raise MessageError(_type_name(expected), "_type", f"expected {_type_name(expected)!r}, got {tname!r}")
+    compiled = cls.__dict__.get("_kust_compiled") or _compiled_of(cls)
+    try:
+        return compiled(data)
+    except _Fallback:
+        return _from_map_precise(cls, data)
+
+
+_unpackb = msgpack.unpackb
+
+
+def _want(expected, payload: bytes) -> str:
+    return _type_name(expected) if expected is not None else _peek_type(payload)
 
 
 def _peek_type(payload: bytes) -> str:

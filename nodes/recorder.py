@@ -32,6 +32,7 @@ import argparse
 import json
 import logging
 import os
+import pickle
 import signal
 import sys
 import threading
@@ -68,9 +69,33 @@ def package_versions() -> dict:
     return out
 
 
+def _cpu_s() -> float:
+    """CPU time (user + system) of this process so far, all threads."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
 def rejected_topic(run_id: str, key: str) -> str:
     """The channel where raw payloads rejected on ``key`` are kept."""
     return f"kust/{run_id}/rejected/raw/{key}"
+
+
+def classify(prefix: str, key: str, payload: bytes):
+    """``(message, None)`` when ``payload`` is a valid message for ``key`` (under ``prefix`` =
+    ``kust/<run>/``: type, run id and key detail agree), else ``(None, error text)``."""
+    if not key.startswith(prefix):
+        return None, f"key {key!r} is not under {prefix}"
+    cls = messages.type_for_key(key)
+    if cls is None:
+        return None, f"no message type has a key like {key!r}"
+    try:
+        msg = messages.decode(payload, expected=cls)
+        messages.check_key(key, msg)
+    except messages.MessageError as exc:
+        return None, str(exc)
+    return msg, None
 
 
 class _DirectFile:
@@ -133,6 +158,7 @@ class RunRecorder:
         self.run_config_seen = False
         self._alive_seq = messages.Sequencer(run_id, node_id)
         self._closed = False
+        self._cpu0 = _cpu_s()
         self._writer.add_metadata("kust.recording", {
             "format": FORMAT, "run_id": run_id, "started_ns": str(time.time_ns()),
             "recorder": json.dumps(recorder_config or {}, sort_keys=True, default=str),
@@ -167,39 +193,35 @@ class RunRecorder:
     # -- writing ---------------------------------------------------------------------------------------
     def classify(self, key: str, payload: bytes):
         """``(message, None)`` for a valid payload on its key, else ``(None, error text)``."""
-        if not key.startswith(self._prefix):
-            return None, f"key {key!r} is not under {self._prefix}"
-        cls = messages.type_for_key(key)
-        if cls is None:
-            return None, f"no message type has a key like {key!r}"
-        try:
-            msg = messages.decode(payload, expected=cls)
-            messages.check_key(key, msg)
-        except messages.MessageError as exc:
-            return None, str(exc)
-        return msg, None
+        return classify(self._prefix, key, payload)
 
     def write(self, key: str, payload: bytes, log_time_ns: Optional[int] = None) -> bool:
-        """Write one received payload; True if it was a valid message for ``key``."""
+        """Validate and write one received payload; True if it was a valid message for ``key``."""
+        payload = bytes(payload)
+        msg, error = classify(self._prefix, key, payload)
+        if msg is not None:
+            self.write_valid(key, type(msg), payload, msg.header.seq, msg.header.send_time_ns, log_time_ns, msg)
+        else:
+            self.reject(key, payload, error, log_time_ns)
+        return msg is not None
+
+    def write_valid(self, key: str, cls, payload: bytes, seq: int, send_time_ns: int,
+                    log_time_ns: Optional[int] = None, msg=None) -> None:
+        """Write a payload already validated as a ``cls`` message for ``key`` (see :func:`classify`)."""
         if self._closed:
             raise RuntimeError("write on a closed RunRecorder")
-        payload = bytes(payload)
         now = time.time_ns() if log_time_ns is None else int(log_time_ns)
         log_time = now if now > self._last_log_ns else self._last_log_ns
         self._last_log_ns = log_time
-        msg, error = self.classify(key, payload)
-        if msg is not None:
-            cid = self._channel_for(key, type(msg))
-            header = msg.header
-            self._writer.add_message(channel_id=cid, log_time=log_time, data=payload,
-                                     publish_time=header.send_time_ns, sequence=header.seq & 0xFFFFFFFF)
-            self.written[key] += 1
-            if type(msg) is messages.RunConfig:
-                self._write_run_config(msg)
-        else:
-            self._write_raw(key, payload, error, log_time)
+        cid = self._channels.get(key)
+        if cid is None:
+            cid = self._channel_for(key, cls)
+        self._writer.add_message(channel_id=cid, log_time=log_time, data=payload, publish_time=send_time_ns,
+                                 sequence=seq & 0xFFFFFFFF)
+        self.written[key] += 1
+        if cls is messages.RunConfig:
+            self._write_run_config(msg if msg is not None else messages.decode(payload, messages.RunConfig))
         self._after_add(log_time)
-        return msg is not None
 
     def reject(self, key: str, payload: bytes, error: str, log_time_ns: Optional[int] = None) -> None:
         """Write a payload raw to the rejected channel of ``key`` (e.g. a DELETE sample), with ``error``."""
@@ -286,7 +308,8 @@ class RunRecorder:
                 "rejected": json.dumps(dict(sorted(self.rejected.items()))),
                 "first_errors": json.dumps(dict(sorted(self.first_errors.items()))),
                 "total_written": str(self.total_written), "total_rejected": str(self.total_rejected),
-                "liveliness_changes": str(self.liveliness_changes), "stopped_ns": str(time.time_ns())}
+                "liveliness_changes": str(self.liveliness_changes), "stopped_ns": str(time.time_ns()),
+                "writer_cpu_s": f"{_cpu_s() - self._cpu0:.6f}"}
 
     def close(self, metadata: Optional[dict] = None) -> None:
         """Write the counts (and ``metadata``) and finish the file. Idempotent."""
@@ -416,6 +439,138 @@ def _truncation_text(exc: Exception, pos: int, size: int) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------
+# The writer process: the role validates in its own process and hands classified batches to a writer
+# process (MCAP encoding and zstd run there), so receiving + validating and writing use two cores.
+
+_BATCH = 256
+
+
+def _writer_main(conn, params: dict) -> None:
+    """Body of the writer process: a RunRecorder fed with batches of classified payloads from ``conn``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the role decides when to stop (SIGKILL still kills)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        rec = RunRecorder(**params)
+    except Exception as exc:
+        conn.send_bytes(pickle.dumps(("error", f"{type(exc).__name__}: {exc}")))
+        return
+    conn.send_bytes(pickle.dumps(("ready",)))
+    registry = messages.REGISTRY
+    while True:
+        if conn.poll(0.05):
+            try:
+                data = conn.recv_bytes()
+            except EOFError:  # the role died: keep what we have, leave the file unfinished (no counts)
+                rec.flush()
+                return
+            for item in pickle.loads(data):
+                tag = item[0]
+                if tag == "v":
+                    rec.write_valid(item[1], registry[item[2]], item[3], item[4], item[5], item[6])
+                elif tag == "r":
+                    rec.reject(item[1], item[2], item[3], item[4])
+                elif tag == "l":
+                    rec.write_liveliness(item[1], item[2], item[3])
+                elif tag == "close":
+                    rec.close(item[1])
+                    conn.send_bytes(pickle.dumps(("closed", rec.total_written, rec.total_rejected)))
+                    return
+        rec.flush_if_due()
+
+
+class WriterProcess:
+    """The role's side of the writer process: same calls as RunRecorder for classified payloads."""
+
+    def __init__(self, **params):
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process that may hold zenoh threads
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_writer_main, args=(child, params), name="kust-recorder-writer", daemon=True)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(120):
+            self._proc.kill()
+            raise RuntimeError("recorder writer process did not start within 120 s")
+        try:
+            reply = pickle.loads(self._conn.recv_bytes())
+        except EOFError:
+            self._proc.join(10)
+            raise RuntimeError(f"recorder writer process died at start (exit code {self._proc.exitcode}); "
+                               "a script that starts the recorder role must guard its body with "
+                               "if __name__ == '__main__' (the writer is a spawned process)") from None
+        if reply[0] != "ready":
+            self._proc.join(10)
+            raise OSError(f"recorder writer: {reply[1]}")
+        self._batch: list = []
+        self.total_written = 0
+        self.total_rejected = 0
+        self._closed = False
+
+    def write_valid(self, key, cls, payload, seq, send_time_ns, log_time_ns) -> None:
+        self._batch.append(("v", key, cls.TYPE, payload, seq, send_time_ns, log_time_ns))
+        if len(self._batch) >= _BATCH:
+            self.send()
+
+    def reject(self, key, payload, error, log_time_ns) -> None:
+        self._batch.append(("r", key, payload, error, log_time_ns))
+        if len(self._batch) >= _BATCH:
+            self.send()
+
+    def write_liveliness(self, token, alive, log_time_ns) -> None:
+        self._batch.append(("l", token, alive, log_time_ns))
+
+    def send(self) -> None:
+        if self._batch:
+            self._conn.send_bytes(pickle.dumps(self._batch, protocol=pickle.HIGHEST_PROTOCOL))
+            self._batch = []
+
+    def close(self, metadata=None) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._batch.append(("close", metadata or {}))
+        self.send()
+        if self._conn.poll(300):
+            reply = pickle.loads(self._conn.recv_bytes())
+            self.total_written, self.total_rejected = reply[1], reply[2]
+        self._proc.join(30)
+        if self._proc.is_alive():  # pragma: no cover - a stuck writer
+            self._proc.kill()
+        self._conn.close()
+
+
+class _InProcess:
+    """The same calls on a RunRecorder in this process (option writer_process = false)."""
+
+    def __init__(self, **params):
+        self.rec = RunRecorder(**params)
+
+    def write_valid(self, key, cls, payload, seq, send_time_ns, log_time_ns) -> None:
+        self.rec.write_valid(key, cls, payload, seq, send_time_ns, log_time_ns)
+
+    def reject(self, key, payload, error, log_time_ns) -> None:
+        self.rec.reject(key, payload, error, log_time_ns)
+
+    def write_liveliness(self, token, alive, log_time_ns) -> None:
+        self.rec.write_liveliness(token, alive, log_time_ns)
+
+    def send(self) -> None:
+        self.rec.flush_if_due()
+
+    def close(self, metadata=None) -> None:
+        self.rec.close(metadata)
+
+    @property
+    def total_written(self):
+        return self.rec.total_written
+
+    @property
+    def total_rejected(self):
+        return self.rec.total_rejected
+
+
+# ----------------------------------------------------------------------------------------------------
 # The role.
 
 def run(cfg, stop: threading.Event) -> int:
@@ -423,7 +578,11 @@ def run(cfg, stop: threading.Event) -> int:
 
     Options (cfg.options): ``out`` (path of the .mcap, default recordings/<run>.mcap), ``chunk_size``
     (bytes), ``flush_interval_s``, ``queue`` (FIFO capacity in samples), ``drain_s`` (quiet time that
-    ends the drain after stop), ``exit_on_finished`` (stop by itself once RunFinished is recorded).
+    ends the drain after stop), ``exit_on_finished`` (stop by itself once RunFinished is recorded),
+    ``writer_process`` (default true: MCAP writing in a child process; false: in this process).
+
+    Validation (nodes.recorder.classify) runs here, in the receive loop; the samples wait in a bounded
+    FIFO (zenoh's thread blocks when it is full, pushing back on BLOCK publishers: nothing is dropped).
     """
     import zenoh
 
@@ -438,11 +597,16 @@ def run(cfg, stop: threading.Event) -> int:
     capacity = int(opts.get("queue", 65536))
     drain_s = float(opts.get("drain_s", 0.5))
     exit_on_finished = bool(opts.get("exit_on_finished", False))
+    in_child = bool(opts.get("writer_process", True))
     finished_key = messages.key(messages.RunFinished, cfg.run_id)
+    prefix = f"kust/{cfg.run_id}/"
 
-    recorder = RunRecorder(out, cfg.run_id, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-                           recorder_config=cfg.as_dict(), node_id=cfg.node_id)
+    params = dict(path=out, run_id=cfg.run_id, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
+                  recorder_config=cfg.as_dict(), node_id=cfg.node_id)
+    sink = WriterProcess(**params) if in_child else _InProcess(**params)
     status = "finished"
+    n_written = n_rejected = 0
+    cpu0 = _cpu_s()
     try:
         with open_session(cfg) as session:
             sub = session.declare_subscriber(messages.run_key(cfg.run_id), zenoh.handlers.FifoChannel(capacity))
@@ -450,39 +614,59 @@ def run(cfg, stop: threading.Event) -> int:
                                                             zenoh.handlers.FifoChannel(4096), history=True)
             token = session.liveliness().declare_token(messages.alive_key(cfg.run_id, "recorder", cfg.node_id))
             log.info("recording run %s to %s", cfg.run_id, out)
+            cpu0 = _cpu_s()
             put = zenoh.SampleKind.PUT
             quiet_since = None
-            idle_sleep = 0.0005
+            idle_sleep = 0.0002
+            try_recv = sub.try_recv
+            clock = time.time_ns
             while True:
                 got = 0
                 while got < 4096:
-                    sample = sub.try_recv()
+                    sample = try_recv()
                     if sample is None:
                         break
+                    now = clock()
                     key = str(sample.key_expr)
+                    payload = sample.payload.to_bytes()
                     if sample.kind == put:
-                        recorder.write(key, sample.payload.to_bytes())
+                        msg, error = classify(prefix, key, payload)
                     else:
-                        recorder.reject(key, sample.payload.to_bytes(), "a DELETE sample, not a message")
+                        msg, error = None, "a DELETE sample, not a message"
+                    if msg is not None:
+                        h = msg.header
+                        sink.write_valid(key, type(msg), payload, h.seq, h.send_time_ns, now)
+                        n_written += 1
+                    else:
+                        sink.reject(key, payload, error, now)
+                        n_rejected += 1
+                        if n_rejected <= 20:
+                            log.warning("rejected a payload on %s (%d bytes): %s", key, len(payload), error)
                     got += 1
-                    if exit_on_finished and key == finished_key:
+                    if exit_on_finished and key == finished_key and msg is not None:
                         stop.set()
                 while True:
                     change = alive.try_recv()
                     if change is None:
                         break
-                    recorder.write_liveliness(str(change.key_expr), change.kind == put)
+                    sink.write_liveliness(str(change.key_expr), change.kind == put, clock())
                     got += 1
-                recorder.flush_if_due()
                 if got:
                     quiet_since = None
+                    idle_sleep = 0.0002
+                    if got < 4096:
+                        sink.send()  # the FIFO ran dry: hand over what we have
                     continue
+                sink.send()
                 if stop.is_set():
-                    now = time.monotonic()
-                    quiet_since = quiet_since or now
-                    if now - quiet_since >= drain_s:
+                    now_m = time.monotonic()
+                    quiet_since = quiet_since or now_m
+                    if now_m - quiet_since >= drain_s:
                         break
-                stop.wait(idle_sleep)
+                    time.sleep(idle_sleep)  # stop is set: Event.wait would return at once
+                else:
+                    stop.wait(idle_sleep)
+                idle_sleep = min(idle_sleep * 2, 0.005)  # idle: back off (each wake-up costs CPU), FIFO holds the burst
             token.undeclare()
             alive.undeclare()
             sub.undeclare()
@@ -490,8 +674,8 @@ def run(cfg, stop: threading.Event) -> int:
         status = "error"
         raise
     finally:
-        recorder.close({"status": status})
-        log.info("recorded %d messages (%d rejected) to %s", recorder.total_written, recorder.total_rejected, out)
+        sink.close({"status": status, "receiver_cpu_s": f"{_cpu_s() - cpu0:.6f}", "writer_process": str(in_child).lower()})
+        log.info("recorded %d messages (%d rejected) to %s", n_written, n_rejected, out)
     return 0
 
 

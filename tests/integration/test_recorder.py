@@ -247,11 +247,14 @@ def test_size_based_chunks_and_truncation_anywhere(tmp_path):
 
 
 # ------------------------------------------------------------------------------------- real zenoh
-def test_recorder_role_in_thread_records_everything(tmp_path, publisher):
-    """run(cfg, stop) in this process, connected to the publisher: every BLOCK message is written."""
+@pytest.mark.parametrize("writer_process", [True, False])
+def test_recorder_role_in_thread_records_everything(tmp_path, publisher, writer_process):
+    """run(cfg, stop) in this process, connected to the publisher: every BLOCK message is written
+    (MCAP writing in the spawned writer process, or in this process)."""
     out = tmp_path / "thread.mcap"
     cfg = NodeConfig(role="recorder", run_id=RUN, node_id="rec-t", connect=(publisher.endpoint,),
-                     options={"out": str(out), "exit_on_finished": True, "drain_s": 0.2})
+                     options={"out": str(out), "exit_on_finished": True, "drain_s": 0.2,
+                              "writer_process": writer_process})
     stop = threading.Event()
     from nodes import recorder
 
@@ -285,6 +288,8 @@ def test_recorder_role_in_thread_records_everything(tmp_path, publisher):
     tokens = {m.decode(p).token for p in got[f"kust/{RUN}/alive"]}
     assert m.alive_key(RUN, "recorder", "rec-t") in tokens
     assert json.loads(meta["kust.recording"]["recorder"])["node_id"] == "rec-t"
+    assert meta["kust.counts"]["writer_process"] == str(writer_process).lower()
+    assert float(meta["kust.counts"]["receiver_cpu_s"]) > 0 and float(meta["kust.counts"]["writer_cpu_s"]) > 0
 
 
 def test_recorder_process_loses_nothing(tmp_path, publisher, procs):

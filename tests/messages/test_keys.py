@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 import messages as m
-from conftest import examples
+from message_examples import examples
 
 
 def test_keys_of_the_contract():

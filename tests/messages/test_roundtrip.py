@@ -11,7 +11,7 @@ import msgpack
 import pytest
 
 import messages as m
-from conftest import RUN, examples
+from message_examples import RUN, examples
 
 EXAMPLES = examples()
 

@@ -17,7 +17,7 @@ import msgpack
 import pytest
 
 import messages as m
-from conftest import examples
+from message_examples import examples
 
 SNAPSHOTS = Path(__file__).parent / "snapshots"
 UPDATE = os.environ.get("KUST_UPDATE_SNAPSHOTS") == "1"

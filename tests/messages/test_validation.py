@@ -6,7 +6,7 @@ import msgpack
 import pytest
 
 import messages as m
-from conftest import examples
+from message_examples import examples
 
 EX = examples()
 

@@ -1,8 +1,8 @@
-"""One valid example of every message type, shared by the messages tests."""
+"""One valid example of every message type, shared by the messages tests (a plain module: the name
+`conftest` is taken by other test directories when pytest collects them together)."""
 
 from __future__ import annotations
 
-import pytest
 
 import messages as m
 
@@ -49,6 +49,3 @@ def examples() -> dict:
     return {msg.TYPE: msg for msg in out}
 
 
-@pytest.fixture
-def example_messages() -> dict:
-    return examples()
