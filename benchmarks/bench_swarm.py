@@ -235,7 +235,6 @@ def main(argv=None) -> int:
         return 0
     zenoh.init_log_from_env_or("error")
     report = {"zenoh": bench_zenoh(), "workqueue": bench_workqueue(), "swarm": []}
-    from nodes.screener import screen_task  # noqa: F401  (the kernels compile in the children)
 
     for label, grid, workers in (("small tasks", SMALL, 1), ("small tasks", SMALL, 2),
                                  ("~10 ms tasks", TEN_MS, 1), ("~10 ms tasks", TEN_MS, 2),

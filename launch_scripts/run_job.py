@@ -7,7 +7,6 @@ with the grid in ``[coordinator.stage1]``), optionally ``[screener]`` and ``[rec
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 import tomllib

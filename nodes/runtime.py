@@ -253,6 +253,7 @@ class Node:
         self.tasks_done = 0
         self.n_rejected = 0
         self._pubs: dict = {}
+        self._matched: set = set()
         self._plock = threading.Lock()
         self._decls: list = []
         self._token = None
@@ -277,9 +278,15 @@ class Node:
             return pub
 
     def wait_matching(self, key: str, timeout: float = 5.0) -> bool:
-        """Wait (bounded) until someone subscribes to ``key``; True when matched."""
+        """Wait (bounded) until someone subscribes to ``key``; True when matched. Checked until the
+        first match only: later publications on the key do not wait again."""
+        if key in self._matched:
+            return True
         pub = self.publisher(key)
-        return wait_until(lambda: pub.matching_status.matching, timeout, self.stop)
+        ok = wait_until(lambda: pub.matching_status.matching, timeout, self.stop)
+        if ok:
+            self._matched.add(key)
+        return ok
 
     def make(self, cls, parent_id: str = "", **fields_):
         """A message to publish (its header from the published sequence)."""

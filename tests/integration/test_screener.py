@@ -3,7 +3,6 @@
 import queue
 import signal
 
-import zenoh
 
 import messages as M
 from kust.tour import screening
