@@ -9,9 +9,12 @@ Parts:
 1. file: RunRecorder.write (validation + MCAP, zstd chunks) and the bare mcap Writer on the same ~1 KB
    msgpack messages; reading back with scan_recording and with mcap's own reader.
 2. live: this process publishes ~1 KB ShootingStep messages (BLOCK, one key) on tcp/127.0.0.1 (free port,
-   multicast off) to a recorder in its own process (``python -m nodes.recorder``): (a) as fast as it can,
-   (b) paced at --rate messages/s. Every message has its own header seq; the file must hold every seq
-   exactly once (no loss), and the lag log_time - send_time shows whether the recorder kept up.
+   multicast off) to a recorder in its own process (``python -m nodes.recorder``; it receives there and
+   validates + writes in its writer process): (a) as fast as it can, (b) the same with
+   writer_process=false (one process), (c) paced at --rate messages/s. Every message has its own header
+   seq; the file must hold every seq exactly once (no loss); the lag log_time - send_time shows whether
+   the recorder kept up; the recorder's CPU time per message (from its kust.counts metadata) gives the
+   rate it sustains when each of its processes has a core (the wall rates depend on what else runs).
 The machine is noisy (+-30%): compare ratios taken in one run.
 """
 
@@ -244,9 +247,9 @@ def main(argv=None) -> int:
         print(f"  recorder wrote {r['recorder_msg_s']:.0f} msg/s ({r['recorder_msg_s'] / TARGET:.2f} x target {TARGET}); "
               f"lag receive-send p50 {r['lag_ms_p50']:.1f} ms, p99 {r['lag_ms_p99']:.1f} ms, max {r['lag_ms_max']:.1f} ms")
         cap = 1e6 / max(r["receiver_cpu_us_per_msg"], r["writer_cpu_us_per_msg"])
-        print(f"  CPU per message (after start-up): receiving+validating process {r['receiver_cpu_us_per_msg']:.1f} us, "
-              f"writer process {r['writer_cpu_us_per_msg']:.1f} us -> {cap:.0f} msg/s with a free core per process "
-              f"({cap / TARGET:.2f} x target)")
+        print(f"  CPU per message (after start-up): receiving process (zenoh threads included) "
+              f"{r['receiver_cpu_us_per_msg']:.1f} us, validating+writing process {r['writer_cpu_us_per_msg']:.1f} us "
+              f"-> {cap:.0f} msg/s with a free core per process ({cap / TARGET:.2f} x target)")
     ok = all(results[k]["lost"] == 0 and results[k]["duplicated"] == 0 for k in ("live_max", "live_max_one_process", "live_paced"))
     return 0 if ok else 1
 

@@ -23,7 +23,10 @@ after their first message (default 1 s), and written straight to the OS (no user
 killed recorder loses at most the open chunk.
 
 Zenoh callbacks do nothing here: samples go into bounded FIFO channels (a full channel blocks the
-zenoh thread, which pushes back on BLOCK publishers instead of dropping) and the loop writes them.
+zenoh thread, which pushes back on BLOCK publishers instead of dropping). The role's loop takes them and
+hands them in batches to a writer process (spawned; option ``writer_process``, default true) that
+validates and writes, so receiving and writing run on two cores. ``kust.counts`` also holds the CPU
+seconds of both (``receiver_cpu_s``, ``writer_cpu_s``).
 """
 
 from __future__ import annotations
@@ -439,8 +442,8 @@ def _truncation_text(exc: Exception, pos: int, size: int) -> str:
 
 
 # ----------------------------------------------------------------------------------------------------
-# The writer process: the role validates in its own process and hands classified batches to a writer
-# process (MCAP encoding and zstd run there), so receiving + validating and writing use two cores.
+# The writer process: the role receives in its own process (with zenoh's threads) and hands batches of
+# payloads to a writer process that validates and writes them, so receiving and writing use two cores.
 
 _BATCH = 256
 
@@ -449,6 +452,8 @@ def _writer_main(conn, params: dict) -> None:
     """Body of the writer process: a RunRecorder fed with batches of classified payloads from ``conn``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the role decides when to stop (SIGKILL still kills)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format=f"%(asctime)s %(levelname)s [{params.get('node_id', 'recorder')}-writer] %(name)s: %(message)s")
     try:
         rec = RunRecorder(**params)
     except Exception as exc:
@@ -465,7 +470,9 @@ def _writer_main(conn, params: dict) -> None:
                 return
             for item in pickle.loads(data):
                 tag = item[0]
-                if tag == "v":
+                if tag == "p":
+                    rec.write(item[1], item[2], item[3])
+                elif tag == "v":
                     rec.write_valid(item[1], registry[item[2]], item[3], item[4], item[5], item[6])
                 elif tag == "r":
                     rec.reject(item[1], item[2], item[3], item[4])
@@ -507,6 +514,12 @@ class WriterProcess:
         self.total_rejected = 0
         self._closed = False
 
+    def write(self, key, payload, log_time_ns) -> None:
+        """A received payload, validated and written in the writer process (RunRecorder.write)."""
+        self._batch.append(("p", key, payload, log_time_ns))
+        if len(self._batch) >= _BATCH:
+            self.send()
+
     def write_valid(self, key, cls, payload, seq, send_time_ns, log_time_ns) -> None:
         self._batch.append(("v", key, cls.TYPE, payload, seq, send_time_ns, log_time_ns))
         if len(self._batch) >= _BATCH:
@@ -546,6 +559,9 @@ class _InProcess:
     def __init__(self, **params):
         self.rec = RunRecorder(**params)
 
+    def write(self, key, payload, log_time_ns) -> None:
+        self.rec.write(key, payload, log_time_ns)
+
     def write_valid(self, key, cls, payload, seq, send_time_ns, log_time_ns) -> None:
         self.rec.write_valid(key, cls, payload, seq, send_time_ns, log_time_ns)
 
@@ -581,8 +597,9 @@ def run(cfg, stop: threading.Event) -> int:
     ends the drain after stop), ``exit_on_finished`` (stop by itself once RunFinished is recorded),
     ``writer_process`` (default true: MCAP writing in a child process; false: in this process).
 
-    Validation (nodes.recorder.classify) runs here, in the receive loop; the samples wait in a bounded
-    FIFO (zenoh's thread blocks when it is full, pushing back on BLOCK publishers: nothing is dropped).
+    This process only receives: samples wait in a bounded FIFO (zenoh's thread blocks when it is full,
+    pushing back on BLOCK publishers: nothing is dropped) and go, in batches, to the writer process, which
+    validates each payload (nodes.recorder.classify) and writes it (RunRecorder.write).
     """
     import zenoh
 
@@ -605,7 +622,6 @@ def run(cfg, stop: threading.Event) -> int:
                   recorder_config=cfg.as_dict(), node_id=cfg.node_id)
     sink = WriterProcess(**params) if in_child else _InProcess(**params)
     status = "finished"
-    n_written = n_rejected = 0
     cpu0 = _cpu_s()
     try:
         with open_session(cfg) as session:
@@ -630,21 +646,12 @@ def run(cfg, stop: threading.Event) -> int:
                     key = str(sample.key_expr)
                     payload = sample.payload.to_bytes()
                     if sample.kind == put:
-                        msg, error = classify(prefix, key, payload)
+                        sink.write(key, payload, now)  # validated where it is written (RunRecorder.write)
+                        if exit_on_finished and key == finished_key and classify(prefix, key, payload)[0] is not None:
+                            stop.set()
                     else:
-                        msg, error = None, "a DELETE sample, not a message"
-                    if msg is not None:
-                        h = msg.header
-                        sink.write_valid(key, type(msg), payload, h.seq, h.send_time_ns, now)
-                        n_written += 1
-                    else:
-                        sink.reject(key, payload, error, now)
-                        n_rejected += 1
-                        if n_rejected <= 20:
-                            log.warning("rejected a payload on %s (%d bytes): %s", key, len(payload), error)
+                        sink.reject(key, payload, "a DELETE sample, not a message", now)
                     got += 1
-                    if exit_on_finished and key == finished_key and msg is not None:
-                        stop.set()
                 while True:
                     change = alive.try_recv()
                     if change is None:
@@ -675,7 +682,7 @@ def run(cfg, stop: threading.Event) -> int:
         raise
     finally:
         sink.close({"status": status, "receiver_cpu_s": f"{_cpu_s() - cpu0:.6f}", "writer_process": str(in_child).lower()})
-        log.info("recorded %d messages (%d rejected) to %s", n_written, n_rejected, out)
+        log.info("recorded %d messages (%d rejected) to %s", sink.total_written, sink.total_rejected, out)
     return 0
 
 
