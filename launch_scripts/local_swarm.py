@@ -107,6 +107,7 @@ class LocalSwarm:
         self._log_lock = threading.Lock()
         self._decls: list = []
         self.stopped = False
+        self._starting = False
 
     # ------------------------------------------------------------------ children
     def _spawn(self, role: str, node_id: str, args: list, options: dict, extra_env=None) -> Child:
@@ -138,6 +139,10 @@ class LocalSwarm:
         child.proc.stdout.close()
 
     def _check_children(self) -> None:
+        """While starting, any child that exits non-zero on its own aborts the start. Once running, a
+        dead worker is the work queue's business (its tasks are re-issued) and is reported by stop()."""
+        if not self._starting:
+            return
         for c in self.children.values():
             rc = c.returncode
             if rc is not None and not c.signalled and rc != 0:
@@ -170,7 +175,7 @@ class LocalSwarm:
         self._taps.append(fn)
 
     def wait_for(self, predicate, timeout: float, what: str = "condition") -> bool:
-        """Wait (bounded) until ``predicate()`` holds, checking that no child died meanwhile."""
+        """Wait (bounded) until ``predicate()`` holds (while starting: checking that no child died)."""
         deadline = time.monotonic() + timeout
         with self._cv:
             while not predicate():
@@ -215,6 +220,13 @@ class LocalSwarm:
         return [c.node_id for c in self.children.values() if c.role not in ("coordinator", "recorder") and (role is None or c.role == role)]
 
     def start(self) -> "LocalSwarm":
+        self._starting = True
+        try:
+            return self._start()
+        finally:
+            self._starting = False
+
+    def _start(self) -> "LocalSwarm":
         zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
         for attempt in range(3):
             self.endpoint = f"tcp/127.0.0.1:{free_port()}"

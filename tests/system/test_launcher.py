@@ -1,0 +1,47 @@
+"""The launcher reports children that die: at start (with their last log lines) and during a run."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import threading
+import uuid
+
+import pytest
+
+from launch_scripts.local_swarm import LocalSwarm, SwarmError
+
+GRID = {"stage1": {"body_stride": 6, "chunk_bodies": 60, "tof_step_days": 2.5}, "retry_after_s": 0.05}  # 4 tasks
+
+
+def test_a_worker_that_cannot_start_is_reported_with_its_log():
+    swarm = LocalSwarm(f"l-{uuid.uuid4().hex[:6]}", workers={"screener": 1}, coordinator_options=GRID,
+                       worker_options={"query_timeout_s": "soon"}, log_stream=None)
+    with pytest.raises(SwarmError, match=r"screener-1 \(screener\) exited with status 1") as exc:
+        with swarm:
+            pass
+    assert "could not convert string to float" in str(exc.value)  # the child's own traceback tail
+    assert all(c.returncode is not None for c in swarm.children.values())  # nothing left running
+
+
+def test_a_worker_killed_by_someone_else_is_reported_and_the_run_still_completes():
+    log = io.StringIO()
+    swarm = LocalSwarm(f"l-{uuid.uuid4().hex[:6]}", workers={"screener": 2}, coordinator_options=GRID, log_stream=log)
+    first = threading.Event()
+    holder = []
+
+    def tap(key, sample):
+        if "/tasks/" in key and not first.is_set():
+            holder.append(key.rsplit("/", 1)[-1])
+            first.set()
+
+    swarm.add_tap(tap)
+    with swarm:
+        assert first.wait(120)
+        os.killpg(swarm.children[holder[0]].proc.pid, signal.SIGKILL)  # not through the launcher
+        fin = swarm.wait_finished(240)
+        assert fin is not None and fin.status == "ok" and fin.summary["n_reissued"] >= 1
+    problems = swarm.stop()
+    assert len(problems) == 1 and problems[0].startswith(f"{holder[0]} (screener) exited with status -9")
+    assert f"[{holder[0]}]" in log.getvalue() and "[coordinator]" in log.getvalue()  # prefixed log lines
