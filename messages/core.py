@@ -282,9 +282,9 @@ class _Fallback(Exception):
     """Raised by a fast checker: take the precise (slow) path, which coerces or names the error."""
 
 
-def _fast_json(value, depth=0):
+def _fast_json(value, depth=0, allow_bytes=True):
     t = type(value)
-    if t is str or t is float or t is bool or value is None or t is bytes:
+    if t is str or t is float or t is bool or value is None or (t is bytes and allow_bytes):
         return
     if t is int:
         if not _INT_MIN <= value <= _INT_MAX:
@@ -294,13 +294,13 @@ def _fast_json(value, depth=0):
         raise _Fallback
     if t is list:
         for v in value:
-            _fast_json(v, depth + 1)
+            _fast_json(v, depth + 1, allow_bytes)
         return
     if t is dict:
         for k, v in value.items():
             if type(k) is not str:
                 raise _Fallback
-            _fast_json(v, depth + 1)
+            _fast_json(v, depth + 1, allow_bytes)
         return
     raise _Fallback
 
@@ -354,13 +354,21 @@ def _fast_checker(kind: _Kind, meta: dict):
             return v
         return check
     if tag == "dict":
-        if kind.item is not None or meta.get("json_only"):
-            return None
+        if kind.item is not None:  # dict[str, str]
+            def check(v):
+                if type(v) is not dict:
+                    raise _Fallback
+                for k, x in v.items():
+                    if type(k) is not str or type(x) is not str:
+                        raise _Fallback
+                return v
+            return check
+        allow_bytes = not meta.get("json_only")
 
         def check(v):
             if type(v) is not dict:
                 raise _Fallback
-            _fast_json(v)
+            _fast_json(v, 0, allow_bytes)
             return v
         return check
     if tag == "list":
@@ -634,6 +642,9 @@ def _inline_check(kind: _Kind, meta: dict, fast, i: int, ns: dict) -> list:
     if tag == "literal" and all(type(x) is str for x in kind.values):
         ns[f"VALS{i}"] = frozenset(kind.values)
         return [f"if type(v) is not str or v not in VALS{i}:", "    raise F"]
+    if tag == "optional":
+        inner = _inline_check(kind.item, meta, _fast_checker(kind.item, meta), i, ns)
+        return ["if v is not None:"] + ["    " + line for line in inner]
     if tag == "message":
         ns[f"SUB{i}"] = _compiled_of(kind.cls)
         ns[f"SUBCLS{i}"] = kind.cls

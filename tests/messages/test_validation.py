@@ -178,3 +178,50 @@ def test_oversized_payload():
 def test_encode_refuses_non_messages():
     with pytest.raises(m.MessageError):
         m.encode({"_type": "kust.Task/1"})
+
+
+# The generated fast decoders must accept exactly what the precise path accepts (they may only defer).
+POOL = [None, True, False, 0, -1, 7, 2**63, 1.5, -2.5, 0.0, float("nan"), float("inf"), "", "x", "a/b", "task",
+        "idle", [], [1.0, 2.0, 3.0], [1, 2, 3], [1.0, "a", 2.0], ["s", "t"], [{"a": 1}], {}, {"a": 1}, {"a": b"b"},
+        {1: 2}, b"", b"x" * 300]
+
+
+@pytest.mark.parametrize("type_name", sorted(EX))
+def test_fast_decoder_agrees_with_the_precise_path(type_name):
+    from messages.core import _compiled_of, _Fallback, _from_map_precise
+
+    cls = type(EX[type_name])
+    base = wire(type_name)
+    variants = []
+    for field in list(base) + ["header.run_id", "header.seq", "header.send_time_ns", "header.parent_id"]:
+        for value in POOL:
+            d = msgpack.unpackb(pack(base), raw=False, strict_map_key=False)
+            if field.startswith("header."):
+                d["header"][field.split(".", 1)[1]] = value
+            else:
+                d[field] = value
+            variants.append(d)
+        d = msgpack.unpackb(pack(base), raw=False, strict_map_key=False)
+        if not field.startswith("header.") and field != "_type":
+            del d[field]
+            variants.append(d)
+    n_fast = 0
+    for d in variants:
+        fast_error = False
+        try:
+            fast = _compiled_of(cls)(d)
+        except _Fallback:
+            fast = None
+        except m.MessageError:  # a cross-field check: the precise path must refuse it too
+            fast, fast_error = None, True
+        try:
+            precise = _from_map_precise(cls, d)
+        except m.MessageError:
+            precise = None
+        if fast_error:
+            assert precise is None, d
+        if fast is not None:
+            n_fast += 1
+            assert precise is not None, d
+            assert m.encode(fast) == m.encode(precise)
+    assert n_fast > 0
