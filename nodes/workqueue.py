@@ -106,6 +106,7 @@ class WorkQueue:
         self._tasks: OrderedDict[str, _Entry] = OrderedDict()
         self._pending: deque[str] = deque()
         self._assigned: dict[str, _Entry] = {}  # task id -> entry, for every task in state ASSIGNED
+        self._n_pending = 0  # tasks in state PENDING (the deque may also hold ids completed meanwhile)
         self.n_reissued = 0
         self.n_failures = 0
         self.n_duplicates = 0
@@ -124,6 +125,7 @@ class WorkQueue:
             raise ValueError(f"task_id: {spec.task_id!r} is already in the queue")
         self._tasks[spec.task_id] = _Entry(spec)
         self._pending.append(spec.task_id)
+        self._n_pending += 1
 
     # ---------------------------------------------------------------- queries
     def __len__(self) -> int:
@@ -150,7 +152,7 @@ class WorkQueue:
 
     @property
     def n_pending(self) -> int:
-        return sum(1 for t in self._pending if self._tasks[t].state == PENDING)
+        return self._n_pending
 
     @property
     def n_assigned(self) -> int:
@@ -167,7 +169,7 @@ class WorkQueue:
     @property
     def finished(self) -> bool:
         """No task is pending or assigned: nothing more will happen."""
-        return not self._assigned and not any(self._tasks[t].state == PENDING for t in self._pending)
+        return not self._assigned and self._n_pending == 0
 
     @property
     def complete_ok(self) -> bool:
@@ -209,6 +211,7 @@ class WorkQueue:
                 continue
             lease = self.lease_s if lease_s is None else float(lease_s)
             e.state = ASSIGNED
+            self._n_pending -= 1
             self._assigned[tid] = e
             e.attempt += 1
             e.worker_id = worker_id
@@ -236,6 +239,8 @@ class WorkQueue:
             return Outcome("duplicate", task_id, attempt, f"already done by {e.done_by} (attempt {e.done_attempt})")
         late = e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt
         self._assigned.pop(task_id, None)
+        if e.state == PENDING:
+            self._n_pending -= 1
         e.state = DONE
         e.done_by = worker_id
         e.done_attempt = int(attempt)
@@ -263,6 +268,7 @@ class WorkQueue:
             e.state = FAILED
             return Outcome("gave_up", task_id, attempt, f"{e.failures} failure(s)")
         e.state = PENDING
+        self._n_pending += 1
         self._pending.appendleft(task_id)
         return Outcome("retry", task_id, attempt, f"{e.failures} failure(s)")
 
@@ -278,6 +284,7 @@ class WorkQueue:
         e.reissues += 1
         self.n_reissued += 1
         e.state = PENDING
+        self._n_pending += 1
         self._pending.appendleft(tid)
         return Outcome("reissue", tid, attempt, why)
 

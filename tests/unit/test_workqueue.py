@@ -69,9 +69,12 @@ def test_result_for_requeued_task_removes_it_from_pending():
     q = WorkQueue(_specs(2))
     a = q.assign("w1", 0.0)
     q.worker_lost("w1")
+    assert q.n_pending == 2
     assert q.complete("t000", "w1", a.attempt).status == "accepted"
+    assert q.n_pending == 1
     assert q.assign("w2", 0.0).task_id == "t001"
     assert q.assign("w2", 0.0) is None
+    assert q.n_pending == 0 and q.n_assigned == 1 and not q.finished
 
 
 def test_lease_expiry_and_renewal():
@@ -181,6 +184,8 @@ def test_random_schedules_lose_nothing_and_count_nothing_twice(seed):
                 held[w].clear()
         else:
             q.expire(now)
+        # the counters agree with a scan of every task's state
+        assert q.n_pending == q.count(PENDING) and q.n_assigned == sum(q.state(s.task_id) == ASSIGNED for s in _specs(n))
     # drain: a well-behaved worker finishes everything that is left
     while not q.finished:
         a = q.assign("final", now)
@@ -190,4 +195,4 @@ def test_random_schedules_lose_nothing_and_count_nothing_twice(seed):
         if q.complete(a.task_id, "final", a.attempt).status == "accepted":
             accepted.append(a.task_id)
     assert sorted(accepted) == [s.task_id for s in _specs(n)]
-    assert q.complete_ok and q.n_done == n
+    assert q.complete_ok and q.n_done == n and q.n_pending == 0 and q.n_assigned == 0
