@@ -1,1 +1,22 @@
-"""Minimum-thrust Earth-Moon transfers (second seed): equinoctial elements with the auxiliary longitude K, perturbations, complex-dual derivatives, the Tmin boundary-value problems."""
+"""Minimum-thrust (Tmin) transfers of the second seed (Ivanyukhin, Petukhov & Sung 2022), and the same
+machinery for heliocentric leg feasibility.
+
+Units and frames: km, km/s, s, kg, N in the public API; angles in radians inside, degrees in printed
+output. The lunar work is in ICRF/EME2000 axes (geocentric, and Moon-centred with parallel axes);
+epochs are UTC on input and TDB for the ephemeris (``timescale``). The compiled kernels work in scaled
+units of each leg (mu = 1); the scaling stays inside ``solver``.
+
+Modules:
+- ``timescale``   UTC -> TT -> TDB with the assumptions stated
+- ``ephemeris``   DE421 geocentric Moon and Sun (jplephem + de421, offline)
+- ``equinoctial``  modified equinoctial elements <-> classical / Cartesian
+- ``eml1``        the Earth-Moon L1 point (definition A) and its osculating elements (Table 1)
+- ``cdual``       complex dual numbers (CDNAD)
+- ``dynamics``    numba: perturbations (third bodies, J2) with dual-number derivatives, OM and Tmin
+                  Hamiltonians in the auxiliary longitude K, the canonical system, complex DOP853
+- ``solver``      legs, residuals, complex-step Jacobians, Newton, continuation, OM -> Tmin, the outer problem
+- ``lunar``       the seed's Earth -> EML1 -> lunar orbit example
+- ``leg``         unperturbed heliocentric leg between fixed states and epochs (`kust tmin leg`)
+- ``analytic``    the quasi-circular spiral check
+- ``cli``         `kust tmin eml1|lunar|leg`
+"""

@@ -73,12 +73,18 @@ def _lunar(args) -> int:
     if args.json:
         print(json.dumps(out))
     else:
+        def f(x, fmt):
+            return "not reached" if x is None else fmt.format(x)
+
         print(f"T* = {out['thrust_N']} N to the {args.target} lunar orbit: {'converged' if out['converged'] else 'NOT converged'} ({res.message})")
-        print(f"  duration            {out['duration_days']:.3f} d")
-        print(f"  final mass          {out['final_mass_kg']:.3f} kg")
-        print(f"  geocentric range    {out['revs_geocentric']:.5f} rev")
-        print(f"  selenocentric range {out['revs_selenocentric']:.5f} rev")
-        print(f"  departure nu        {out['nu0_deg']:.3f} deg, arrival nu {out['nuf_deg']:.3f} deg")
+        print(f"  duration            {f(out['duration_days'], '{:.3f} d')}")
+        print(f"  final mass          {f(out['final_mass_kg'], '{:.3f} kg')}")
+        print(f"  geocentric range    {f(out['revs_geocentric'], '{:.5f} rev')}")
+        print(f"  selenocentric range {f(out['revs_selenocentric'], '{:.5f} rev')}")
+        print(f"  departure nu        {f(out['nu0_deg'], '{:.3f} deg')}, arrival nu {f(out['nuf_deg'], '{:.3f} deg')}")
+        g = res.geocentric_summary()
+        if g is not None:
+            print(f"  geocentric leg: {g['duration_days']:.3f} d, {g['mass_at_eml1_kg']:.3f} kg at EML1, departs {g['departure_days_before_eml1']:.3f} d before")
     return 0 if out["converged"] else 1
 
 

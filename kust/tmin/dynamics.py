@@ -57,7 +57,18 @@ _SEEDS_OM = _seeds(_SEED_IDX_OM)
 
 @njit(cache=True, error_model="numpy")
 def ephem_eval(eph, b, t, t0, h):
-    """Cubic Hermite interpolation of body b at (complex) time t: position and its time derivative."""
+    """Cubic Hermite interpolation of body b at (complex) time t: position and its time derivative (arrays)."""
+    px, py, pz, vx, vy, vz = ephem_eval6(eph, b, t, t0, h)
+    pos = np.empty(3, dtype=np.complex128)
+    vel = np.empty(3, dtype=np.complex128)
+    pos[0], pos[1], pos[2] = px, py, pz
+    vel[0], vel[1], vel[2] = vx, vy, vz
+    return pos, vel
+
+
+@njit(cache=True, error_model="numpy")
+def ephem_eval6(eph, b, t, t0, h):
+    """As ``ephem_eval``, six scalars (no allocation)."""
     n = eph.shape[1]
     u = (t.real - t0) / h
     k = int(math.floor(u))
@@ -69,23 +80,22 @@ def ephem_eval(eph, b, t, t0, h):
     s2 = s * s
     s3 = s2 * s
     h00 = 2 * s3 - 3 * s2 + 1
-    h10 = s3 - 2 * s2 + s
+    h10 = (s3 - 2 * s2 + s) * h
     h01 = -2 * s3 + 3 * s2
-    h11 = s3 - s2
+    h11 = (s3 - s2) * h
     g00 = (6 * s2 - 6 * s) / h
-    g10 = (3 * s2 - 4 * s + 1) / h
+    g10 = 3 * s2 - 4 * s + 1
     g01 = (-6 * s2 + 6 * s) / h
-    g11 = (3 * s2 - 2 * s) / h
-    pos = np.empty(3, dtype=np.complex128)
-    vel = np.empty(3, dtype=np.complex128)
-    for j in range(3):
-        p0 = eph[b, k, j]
-        v0 = eph[b, k, 3 + j] * h
-        p1 = eph[b, k + 1, j]
-        v1 = eph[b, k + 1, 3 + j] * h
-        pos[j] = h00 * p0 + h10 * v0 + h01 * p1 + h11 * v1
-        vel[j] = g00 * p0 + g10 * v0 + g01 * p1 + g11 * v1
-    return pos, vel
+    g11 = 3 * s2 - 2 * s
+    e0 = eph[b, k]
+    e1 = eph[b, k + 1]
+    px = h00 * e0[0] + h10 * e0[3] + h01 * e1[0] + h11 * e1[3]
+    py = h00 * e0[1] + h10 * e0[4] + h01 * e1[1] + h11 * e1[4]
+    pz = h00 * e0[2] + h10 * e0[5] + h01 * e1[2] + h11 * e1[5]
+    vx = g00 * e0[0] + g10 * e0[3] + g01 * e1[0] + g11 * e1[3]
+    vy = g00 * e0[1] + g10 * e0[4] + g01 * e1[1] + g11 * e1[4]
+    vz = g00 * e0[2] + g10 * e0[5] + g01 * e1[2] + g11 * e1[5]
+    return px, py, pz, vx, vy, vz
 
 
 @njit(cache=True, error_model="numpy")
@@ -151,7 +161,9 @@ def accel_jacobian(rv, tv, par, eph):
     nb = int(par[6])
     for b in range(nb):
         mub = par[7 + b]
-        pb, vb = ephem_eval(eph, b, tv, par[4], par[5])
+        pbx, pby, pbz, vbx, vby, vbz = ephem_eval6(eph, b, tv, par[4], par[5])
+        pb = (pbx, pby, pbz)
+        vb = (vbx, vby, vbz)
         d0 = pb[0] - rv[0]
         d1 = pb[1] - rv[1]
         d2 = pb[2] - rv[2]
@@ -452,6 +464,8 @@ _C = np.ascontiguousarray(_dc.C[:_dc.N_STAGES])
 _E3 = np.ascontiguousarray(_dc.E3)
 _E5 = np.ascontiguousarray(_dc.E5)
 NSTAGE = _dc.N_STAGES
+MAX_STEP_K = 0.5
+"""Largest integration step in the angle K, rad (at least ~13 steps per revolution)."""
 
 
 @njit(cache=True, error_model="numpy")
@@ -477,7 +491,10 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     f = np.empty(n, dtype=np.complex128)
     _srhs(y, 0.0 + 0.0j, Kf, sp, par, eph, f)
     s = 0.0
-    h = h0
+    # a cap on the step in K: the step control sees real parts only, so without it a nearly unperturbed
+    # arc (elements constant) would take huge steps and leave the complex-step derivatives unresolved
+    hmax = MAX_STEP_K / max(abs(Kf.real), 1e-300)
+    h = min(h0, hmax)
     nacc = 0
     nrej = 0
     status = 0
@@ -548,7 +565,7 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
                     rec[nacc, 1 + i] = y[i].real
             fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** (-1.0 / 8.0))
             if not last:
-                h *= fac
+                h = min(h * fac, hmax)
         else:
             nrej += 1
             h *= max(0.2, 0.9 * err ** (-1.0 / 8.0))

@@ -30,7 +30,7 @@ import numpy as np
 from . import ephemeris
 from . import solver as S
 from .eml1 import eml1_state
-from .equinoctial import classical_to_mee, mee_to_classical
+from .equinoctial import cartesian_to_mee, classical_to_mee
 from .model import DAY, G0, J2_EARTH, MU_EARTH, MU_MOON, MU_SUN, R_EARTH, R_MOON
 
 EPOCH_UTC = "2021-09-18T12:00:00"
@@ -66,18 +66,31 @@ class LunarResult:
         return self.status == 0
 
     def summary(self):
-        g, s = self.geocentric, self.selenocentric
-        dur = (s.tf_s - g.t0_s) / DAY if (g and s) else float("nan")
+        """The issue's JSON keys; a quantity that was not reached is None."""
+        g = self.geocentric if (self.geocentric is not None and self.geocentric.success) else None
+        s = self.selenocentric if (self.selenocentric is not None and self.selenocentric.success) else None
+
+        def val(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+
         return {
             "thrust_N": self.problem.thrust_n,
-            "duration_days": dur,
-            "final_mass_kg": s.final_mass_kg if s else float("nan"),
-            "revs_geocentric": g.revs if g else float("nan"),
-            "revs_selenocentric": s.revs if s else float("nan"),
-            "nu0_deg": self.nu0_deg,
-            "nuf_deg": self.nuf_deg,
+            "duration_days": val((s.tf_s - g.t0_s) / DAY) if (g and s) else None,
+            "final_mass_kg": val(s.final_mass_kg) if s else None,
+            "revs_geocentric": val(g.revs) if g else None,
+            "revs_selenocentric": val(abs(s.revs)) if s else None,
+            "nu0_deg": val(self.nu0_deg) if g else None,
+            "nuf_deg": val(self.nuf_deg) if s else None,
             "converged": self.success,
         }
+
+    def geocentric_summary(self):
+        """What the geocentric leg alone gives (also when the selenocentric leg fails)."""
+        g = self.geocentric
+        if g is None or not g.success:
+            return None
+        return {"revs": g.revs, "duration_days": g.duration_s / DAY, "mass_at_eml1_kg": g.final_mass_kg,
+                "departure_days_before_eml1": -g.t0_s / DAY, "nu0_deg": self.nu0_deg, "thrust_N": g.thrust_n}
 
     def history_dict(self):
         return {"summary": self.summary(), "message": self.message, "steps": [h.as_dict() for h in self.history]}
@@ -136,9 +149,30 @@ def geocentric_leg(prob: LunarProblem, dL: float, eml=None) -> S.LegSpec:
                      j2r2_km2=J2_EARTH * R_EARTH**2, name="geocentric")
 
 
-def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None) -> S.LegSpec:
+def selenocentric_leg_reversed(prob: LunarProblem, dL: float, m_l1_kg: float, eml=None) -> S.LegSpec:
+    """The selenocentric leg integrated backward, from the lunar orbit (arrival, time free, p_t = 0,
+    p_m = 0, mass unknown) to EML1 (t_L1, mass m_l1_kg): the same boundary-value problem as
+    ``selenocentric_leg`` with the roles of the ends swapped, so that, like the geocentric leg, the
+    strongly perturbed neighbourhood of L1 is at the end of the integration. dL < 0 is the range."""
     eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
-    x0 = eml.mee_sel
+    x_l1 = eml.mee_sel
+    xt, _ = target_orbit_mee(prob)
+    eph, t0, h, mus = _tables(eml.jd_tdb, 5.0, 200.0, "moon")
+    return S.LegSpec(mu=MU_MOON, x0=xt, xf=tuple(x_l1[:5]), L0=x_l1[5] - dL, Lf=x_l1[5], m0_kg=m_l1_kg, c_kms=prob.isp_s * G0 / 1000,
+                     time_mode="free_t0", tf_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus, j2r2_km2=0.0,
+                     name="selenocentric (reversed)", mass_at_end=True)
+
+
+def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gamma=None) -> S.LegSpec:
+    """The selenocentric leg from EML1 (or, with ``gamma``, from the point -gamma r_M moving with
+    -gamma v_M on the same Moon-Earth line: gamma < gamma1 is on the Moon's side of L1; used to reach
+    the L1 start by continuation)."""
+    eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
+    if gamma is None:
+        x0 = eml.mee_sel
+    else:
+        k = gamma / eml.gamma
+        x0 = tuple(float(v) for v in cartesian_to_mee(k * eml.r_sel, k * eml.v_sel, MU_MOON))
     xf, _ = target_orbit_mee(prob)
     eph, t0, h, mus = _tables(eml.jd_tdb, 5.0, 200.0, "moon")
     return S.LegSpec(mu=MU_MOON, x0=tuple(x0[:5]), xf=xf, L0=x0[5], Lf=x0[5] + dL, m0_kg=m0_kg, c_kms=prob.isp_s * G0 / 1000,
@@ -179,16 +213,18 @@ def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
         if g1 is not None:
             hist += _prefix(g1.history, "geocentric")
         return LunarResult(2, "geocentric leg: " + (g1.message if g1 else g0.message), prob, g1 or g0, None, nan, nan, tuple(hist))
+    if log:
+        log(f"geocentric leg: {g1.revs:.5f} rev, {g1.duration_s / DAY:.3f} d, {g1.final_mass_kg:.3f} kg at EML1")
     hist += _prefix(g1.history, "geocentric")
+    L0 = eml.mee_geo[5] - g1.dL
+    nu0 = math.degrees((L0 - math.atan2(x0[2], x0[1])) % (2 * math.pi))
     m_l1 = g1.final_mass_kg
     dL_sc = spiral_range_guess(MU_MOON, eml.selenocentric["a"], at, m_l1, prob.thrust_n)
     s0, s1 = solve_leg_at_thrust(lambda dL: selenocentric_leg(prob, dL, m_l1, eml), dL_sc, prob.thrust_n, "initial", rtol=prob.rtol, log=log)
     hist += _prefix(s0.history, "selenocentric")
     if s1 is not None:
         hist += _prefix(s1.history, "selenocentric")
-    L0 = eml.mee_geo[5] - g1.dL
-    nu0 = math.degrees((L0 - math.atan2(x0[2], x0[1])) % (2 * math.pi))
-    Lf = eml.mee_sel[5] + (s1.dL if s1 is not None else s0.dL)
+    Lf = eml.mee_sel[5] + abs(s1.dL if s1 is not None else s0.dL)
     lp_t = math.atan2(xt[2], xt[1]) if math.hypot(xt[1], xt[2]) > 0 else math.atan2(xt[4], xt[3])
     nuf = math.degrees((Lf - lp_t) % (2 * math.pi))
     if s1 is None or not s1.success:

@@ -80,6 +80,10 @@ class LegSpec:
     eph_mu: tuple = ()
     j2r2_km2: float = 0.0
     name: str = "leg"
+    mass_at_end: bool = False
+    """Reversed legs (integrated from the arrival end, Lf < L0): the mass is known at the end of the
+    integration (m(Kf) = m0_kg) and unknown at its start, where p_m = 0; the Tmin unknown in the p_m(0)
+    slot is then m(0)/m0 and the residual in the p_m(Kf) slot is m(Kf)/m0 - 1."""
 
     def __post_init__(self):
         if self.time_mode not in TIME_MODES:
@@ -180,7 +184,10 @@ class Shooter:
                     Lf = L0 + dL
             else:
                 Y0[:, D.I_THR] = Z[:, 7]
-            Y0[:, D.I_PM] = Z[:, 8]
+            if leg.mass_at_end:
+                Y0[:, D.I_M] = Z[:, 8]
+            else:
+                Y0[:, D.I_PM] = Z[:, 8]
         if dL is not None:
             if prob.anchor == "final":
                 L0 = Lf - dL
@@ -218,7 +225,7 @@ class Shooter:
         else:
             F[:, 6] = Yf[:, D.I_T] - sc.tf
         if tmin:
-            F[:, 7] = Yf[:, D.I_PM]
+            F[:, 7] = Yf[:, D.I_M] - 1.0 if prob.leg.mass_at_end else Yf[:, D.I_PM]
             F[:, 8] = Yf[:, D.I_PTHR]
         F[:, -1] = Yf[:, D.I_LK] + Kf - Lf
         return F, Yf, H0, Hf
@@ -394,9 +401,9 @@ def continuation(shooter: Shooter, z0, sp0=1.0, sp1=1.0, tol_path=1e-5, tol=1e-1
     return z, conv, n, "converged" if conv else f"final Newton did not converge (|f| = {nrm:.3g})"
 
 
-def om_costate_profile(shooter: Shooter, z):
+def om_costate_profile(shooter: Shooter, z, sp=1.0):
     """Along the OM solution: (K, t, |a|) in scaled units (a = k2 |A|, the optimal OM acceleration)."""
-    s, Y, Kf = shooter.trajectory(z)
+    s, Y, Kf = shooter.trajectory(z, sp)
     K = s * Kf
     p, ex, ey, ix, iy, lk = (Y[:, j] for j in range(6))
     L = K + lk
@@ -412,7 +419,7 @@ def om_costate_profile(shooter: Shooter, z):
     return K, Y[:, D.I_T], k2 * np.sqrt(Ar**2 + At**2 + An**2)
 
 
-def tmin_guess_from_om(shooter_om: Shooter, z_om, shooter_tmin: Shooter | None = None, history=None):
+def tmin_guess_from_om(shooter_om: Shooter, z_om, shooter_tmin: Shooter | None = None, history=None, sp=1.0):
     """Initial Tmin unknowns from an OM solution (reference/tmin.md 1.3 suggests the mapping; the fit is ours).
 
     The costates keep the OM direction, scaled by lambda = Kf/dt (from p_T(Kf) = 0 to first order);
@@ -420,7 +427,7 @@ def tmin_guess_from_om(shooter_om: Shooter, z_om, shooter_tmin: Shooter | None =
     (lambda, T, p_m(0), Kf and t(0) when the departure time is free) are then fitted by a small damped
     Newton to the residuals they control most (final p, p_m, p_T, longitude, and the time), so the
     residual homotopy that follows starts close to its end. Returns (z, T0)."""
-    K, t, a = om_costate_profile(shooter_om, z_om)
+    K, t, a = om_costate_profile(shooter_om, z_om, sp)
     dt = t[-1] - t[0]
     kf = float(z_om[-1])
     T0 = float(np.sqrt(np.trapezoid(a * a, t) / dt)) if dt > 0 else 0.0
@@ -430,14 +437,14 @@ def tmin_guess_from_om(shooter_om: Shooter, z_om, shooter_tmin: Shooter | None =
     z[0:6] = lam * np.asarray(z_om[0:6])
     z[6] = z_om[6] * (1.0 if free_t0 else lam)
     z[7] = T0
-    z[8] = -T0 * T0 * kf
+    z[8] = 1.0 - T0 * abs(dt) / shooter_om.sc.par[1] if shooter_om.prob.leg.mass_at_end else -T0 * T0 * kf
     z[9] = kf
     if shooter_tmin is None or shooter_tmin.prob.fixed_thrust_n > 0:
         return z, T0
-    return _fit_scalars(shooter_tmin, z, free_t0, history), T0
+    return _fit_scalars(shooter_tmin, z, free_t0, history, sp=sp), T0
 
 
-def _fit_scalars(sh: Shooter, z, free_t0, history=None, iters=12):
+def _fit_scalars(sh: Shooter, z, free_t0, history=None, iters=12, sp=1.0):
     base = z.copy()
     rows = [0, 7, 8, 9] + ([6] if free_t0 else [])
     th = np.array([1.0, z[7], z[8], z[9]] + ([z[6]] if free_t0 else []))
@@ -460,7 +467,7 @@ def _fit_scalars(sh: Shooter, z, free_t0, history=None, iters=12):
         if jac:
             for j in range(n):
                 T[1 + j, j] += 1j * HSTEP
-        F, _, _, _ = sh.residual_cols(build(T), np.ones(T.shape[0], dtype=complex))
+        F, _, _, _ = sh.residual_cols(build(T), np.full(T.shape[0], sp, dtype=complex))
         f = F[0].real[rows]
         J = (F[1:, rows].imag / HSTEP).T if jac else None
         return f, J
@@ -503,7 +510,8 @@ class LegResult:
 
     status: 0 converged, 1 the OM stage failed, 2 the Tmin stage failed, 3 the fixed-thrust stage failed.
     thrust_n: the minimum thrust (or the given one with fixed thrust); revs: the angular range in revolutions;
-    t0_s, tf_s: epochs of departure and arrival (s from the leg's reference); final_mass_kg.
+    t0_s, tf_s: epochs of departure and arrival (s from the leg's reference); final_mass_kg: at arrival
+    (for reversed legs, ``LegSpec.mass_at_end``, that is the start of the integration; dL < 0 there).
     z: unknowns in scaled units (see module doc); history: every continuation / Newton step.
     """
 
@@ -548,8 +556,8 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     T = y0[D.I_THR] * sc.fu_n if prob.mode == D.MODE_TMIN else float("nan")
     return LegResult(
         status=status, message=message, thrust_n=float(T), revs=dL / (2 * math.pi), dL=dL,
-        t0_s=float(y0[D.I_T] * sc.tu), tf_s=float(yf[D.I_T] * sc.tu),
-        final_mass_kg=float(yf[D.I_M] * prob.leg.m0_kg) if prob.mode == D.MODE_TMIN else float("nan"),
+        t0_s=float(min(y0[D.I_T], yf[D.I_T]) * sc.tu), tf_s=float(max(y0[D.I_T], yf[D.I_T]) * sc.tu),
+        final_mass_kg=float((y0 if prob.leg.mass_at_end else yf)[D.I_M] * prob.leg.m0_kg) if prob.mode == D.MODE_TMIN else float("nan"),
         z=tuple(float(v) for v in z), residual=tuple(float(v) for v in F[0].real),
         n_integrations=shooter.n_integrations, n_integration_steps=shooter.n_steps, n_path_steps=n_path,
         n_newton=_count_newton(hist), history=tuple(hist),
@@ -591,20 +599,57 @@ def solve_om(leg: LegSpec, sp=1.0, history=None, rtol=1e-11, max_steps=400000):
     return sh, z, conv, msg, n
 
 
-def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000) -> LegResult:
-    """T_min of a leg with fixed angular range: OM first (``solve_om``), then the Tmin problem by the
-    residual homotopy from the OM-based guess (``tmin_guess_from_om``)."""
+def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000, om=None) -> LegResult:
+    """T_min of a leg with fixed angular range: OM first (``solve_om``, or ``om`` = (z_om, history) of an
+    OM solution of this leg found otherwise), then the Tmin problem by the residual homotopy from the
+    OM-based guess (``tmin_guess_from_om``)."""
     hist = []
-    sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol, max_steps=max_steps)
+    if om is None:
+        sh_om, z_om, conv, msg, n = solve_om(leg, sp, history=hist, rtol=rtol, max_steps=max_steps)
+    else:
+        z_om, h_om = om
+        hist += list(h_om)
+        sh_om = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol, max_steps=max_steps))
+        conv, msg, n = True, "given", 0
     co, sh = _shooters(leg, D.MODE_TMIN, rtol, max_steps)
     if not conv:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
+        z[8] = 1.0 if leg.mass_at_end else 0.0
         return _leg_result(sh, z, 1, "OM stage: " + msg, hist, n, sp)
-    zt, _ = tmin_guess_from_om(sh_om, z_om, co, history=hist)
+    zt, _ = tmin_guess_from_om(sh_om, z_om, co, history=hist, sp=sp)
     z, conv, n2, msg = continuation(co, zt, sp0=sp, sp1=sp, stage="tmin", history=hist, polish_shooter=sh)
     sh.n_integrations += co.n_integrations + sh_om.n_integrations
     return _leg_result(sh, z, 0 if conv else 2, ("Tmin: " + msg), hist, n + n2, sp)
+
+
+def continue_family(make_leg, u0, u1, z, mode=D.MODE_OM, sp=1.0, rtol=1e-11, history=None, du0=None, du_min=None,
+                    stage="family", tol=TOL_PATH):
+    """Natural-parameter continuation of a solution z of ``make_leg(u0)`` to ``make_leg(u1)`` (a family of
+    legs, e.g. with a moving initial state): secant predictor, damped Newton corrector at each u, the
+    step halved on failure. Returns (z, converged, steps, message)."""
+    hist = history if history is not None else []
+    du = (u1 - u0) / 8 if du0 is None else du0
+    du_min = abs(u1 - u0) * 1e-4 if du_min is None else du_min
+    u, z_prev, u_prev = u0, None, None
+    n = 0
+    while (u1 - u) * np.sign(u1 - u0) > 0:
+        n += 1
+        step = du if abs(du) < abs(u1 - u) else (u1 - u)
+        un = u + step
+        zp = z if z_prev is None else z + (z - z_prev) * (step / (u - u_prev))
+        co, _ = _shooters(make_leg(un), mode, rtol, 400000)
+        co.param, co.sp_fixed = "sp", sp
+        zn, conv, it, nrm = newton(co, zp, sp, tol=tol, max_iter=15, stage=f"{stage} u={un:.6g}", history=hist)
+        if conv:
+            z_prev, u_prev, z, u = z, u, zn, un
+            if it <= 4:
+                du *= 1.5
+        else:
+            du *= 0.5
+            if abs(du) < du_min:
+                return z, False, n, f"family continuation stalled at u = {u:.6g}"
+    return z, True, n, "converged"
 
 
 def _range_newton(sh, z, dL, Tt, hist, tol, thrust_tol, hmax, hmin, max_outer):
@@ -622,7 +667,8 @@ def _range_newton(sh, z, dL, Tt, hist, tol, thrust_tol, hmax, hmin, max_outer):
         except np.linalg.LinAlgError:
             return z, dL, False, f"singular Jacobian at dL = {dL:.6g}", n
         slope = dzdL[7]
-        step = (Tt - T) / slope if slope < 0 else (hmax if T > Tt else -hmax)
+        sgn = 1.0 if dL > 0 else -1.0  # reversed legs have dL < 0: T_min falls as |dL| grows
+        step = (Tt - T) / slope if slope * sgn < 0 else sgn * (hmax if T > Tt else -hmax)
         while True:
             st = max(-hmax, min(hmax, step))
             zp = z + st * dzdL

@@ -1,0 +1,45 @@
+"""The seed's lunar example: boundary data (fast) and the full T* = 0.2 N example (slow)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from kust.tmin import lunar as LU
+
+
+def test_boundary_data_of_the_first_example():
+    """reference/tmin.md 3.3: initial orbit MEE; 3.2: EML1 true longitudes of both legs."""
+    prob = LU.LunarProblem()
+    x0, a0 = LU.initial_orbit_mee(prob)
+    assert a0 == pytest.approx(33628.137, abs=1e-3)
+    assert x0[0] == pytest.approx(18237.380, abs=1e-3)
+    assert x0[1:] == pytest.approx((-0.246944, 0.629836, 0.245540, 0.043295), abs=1e-6)
+    gc = LU.geocentric_leg(prob, 2 * math.pi * 70)
+    sc = LU.selenocentric_leg(prob, 2 * math.pi * 20, 930.0)
+    assert math.degrees(gc.Lf) % 360 == pytest.approx(325.991, abs=1e-2)  # 325.997 at TDB, 325.991 from Table 1
+    assert math.degrees(sc.L0) % 360 == pytest.approx(145.991, abs=1e-2)
+    assert gc.Lf - gc.L0 == pytest.approx(2 * math.pi * 70)
+    assert sc.time_mode == "free_tf" and gc.time_mode == "free_t0"
+    # the perturbation tables: the Moon about the Earth ~ 384 000 km, the Earth about the Moon the same
+    assert np.linalg.norm(gc.eph_km[0, 0, :3]) == pytest.approx(3.8e5, rel=0.08)
+    assert np.linalg.norm(sc.eph_km[0, 0, :3]) == pytest.approx(3.8e5, rel=0.08)
+    xt, at = LU.target_orbit_mee(prob)
+    assert at == pytest.approx(6737.4) and xt[1] == 0.0 and xt[2] == 0.0
+    xe, ae = LU.target_orbit_mee(LU.LunarProblem(target="elliptic"))
+    assert ae == pytest.approx(9737.4) and math.hypot(xe[1], xe[2]) == pytest.approx(0.205394, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_first_example_against_the_paper():
+    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.2", "--json"], capture_output=True, text=True)
+    data = json.loads(out.stdout)
+    assert set(data) == {"thrust_N", "duration_days", "final_mass_kg", "revs_geocentric", "revs_selenocentric", "nu0_deg", "nuf_deg", "converged"}
+    assert data["converged"], out.stderr
+    assert data["duration_days"] == pytest.approx(164.587, rel=5e-3)
+    assert data["final_mass_kg"] == pytest.approx(917.113, abs=0.5)
+    assert data["revs_geocentric"] == pytest.approx(74.09908, rel=5e-3)
+    assert data["revs_selenocentric"] == pytest.approx(20.02767, rel=5e-3)
