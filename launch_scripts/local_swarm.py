@@ -99,6 +99,7 @@ class LocalSwarm:
         self.session = None
         self._cv = threading.Condition()
         self.alive: set[str] = set()
+        self.ever_alive: set[str] = set()  # readiness: a short run's worker may come up and finish before the others
         self.alive_history: list = []  # (node_id, True/False) in arrival order
         self.counts: collections.Counter = collections.Counter()
         self.finished_payload: bytes | None = None
@@ -154,6 +155,8 @@ class LocalSwarm:
         up = sample.kind == zenoh.SampleKind.PUT
         with self._cv:
             (self.alive.add if up else self.alive.discard)(node_id)
+            if up:
+                self.ever_alive.add(node_id)
             self.alive_history.append((node_id, up))
             self._cv.notify_all()
 
@@ -186,10 +189,17 @@ class LocalSwarm:
                 self._check_children()
         return True
 
+    def _came_up(self, node_id) -> bool:
+        """Declared its liveliness token (it may have left since), or already finished cleanly: a node of a
+        short run can find the run over and leave before its token is ever seen."""
+        c = self.children.get(node_id)
+        return node_id in self.ever_alive or (c is not None and c.returncode == 0)
+
     def wait_alive(self, node_ids, timeout: float | None = None) -> None:
+        """Wait until every node has come up (see ``_came_up``)."""
         ids = [node_ids] if isinstance(node_ids, str) else list(node_ids)
-        if not self.wait_for(lambda: all(i in self.alive for i in ids), timeout or self.ready_timeout_s):
-            missing = [i for i in ids if i not in self.alive]
+        if not self.wait_for(lambda: all(self._came_up(i) for i in ids), timeout or self.ready_timeout_s):
+            missing = [i for i in ids if not self._came_up(i)]
             raise SwarmError(f"not alive within {timeout or self.ready_timeout_s:.0f} s: {missing}\n" +
                              "\n".join(self.children[i].tail(10) for i in missing if i in self.children))
 

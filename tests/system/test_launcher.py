@@ -45,3 +45,15 @@ def test_a_worker_killed_by_someone_else_is_reported_and_the_run_still_completes
     problems = swarm.stop()
     assert len(problems) == 1 and problems[0].startswith(f"{holder[0]} (screener) exited with status -9")
     assert f"[{holder[0]}]" in log.getvalue() and "[coordinator]" in log.getvalue()  # prefixed log lines
+
+
+def test_a_run_shorter_than_the_start_of_the_last_worker_is_not_a_start_failure():
+    # one tiny task: the first worker up may finish the run and leave before the second is up
+    tiny = {"stage1": {"bodies": ["1580"], "launch_first_mjd": 59000.0, "launch_last_mjd": 59000.0}, "retry_after_s": 0.05}
+    swarm = LocalSwarm(f"l-{uuid.uuid4().hex[:6]}", workers={"screener": 2}, coordinator_options=tiny, log_stream=None,
+                       ready_timeout_s=60)
+    with swarm:
+        fin = swarm.wait_finished(120)
+        assert fin is not None and fin.status == "ok"
+    assert swarm.stop() == []
+    assert all(swarm.children[w].returncode == 0 for w in ("screener-1", "screener-2"))
