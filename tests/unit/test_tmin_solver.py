@@ -95,3 +95,15 @@ def test_range_for_thrust_matches_tmin_of_that_range(leg3d, sol3d):
     assert res.dL == pytest.approx(leg3d.Lf - leg3d.L0, rel=1e-8)
     assert res.thrust_n == pytest.approx(sol3d.thrust_n, rel=1e-9)
     assert 0 < res.n_path_steps <= 40
+
+
+def test_reversed_leg_gives_the_same_tmin(leg3d, sol3d):
+    """The same leg integrated from its arrival end (mass known at the end, p_m = 0 at the start)."""
+    rev = S.LegSpec(mu=leg3d.mu, x0=leg3d.xf, xf=leg3d.x0, L0=leg3d.Lf, Lf=leg3d.L0, m0_kg=leg3d.m0_kg, c_kms=leg3d.c_kms,
+                    time_mode="free_t0", tf_s=leg3d.t0_s, mass_at_end=True, du_km=leg3d.x0[0])
+    res = S.solve_tmin(rev)
+    assert res.success, res.message
+    assert res.thrust_n == pytest.approx(sol3d.thrust_n, rel=1e-8)
+    assert res.final_mass_kg == pytest.approx(sol3d.final_mass_kg, rel=1e-9)
+    assert res.duration_s == pytest.approx(sol3d.duration_s, rel=1e-9)
+    assert res.revs == pytest.approx(-sol3d.revs, rel=1e-12)
