@@ -58,13 +58,12 @@ class BodySet:
         """Row indices of ``names`` (a str or a sequence); raises KeyError naming the unknown body."""
         if isinstance(names, str):
             names = [names]
-        out = np.empty(len(names), dtype=np.int64)
-        for k, nm in enumerate(names):
-            try:
-                out[k] = self._index[nm]
-            except KeyError:
-                raise UnknownBodyError(f"unknown body {nm!r} (expected {self.describe()})") from None
-        return out
+        lookup = self._index
+        try:
+            return np.fromiter(map(lookup.__getitem__, names), dtype=np.int64, count=len(names))
+        except (KeyError, TypeError):
+            bad = next(nm for nm in names if not isinstance(nm, str) or nm not in lookup)
+            raise UnknownBodyError(f"unknown body {bad!r} (expected {self.describe()})") from None
 
     def describe(self) -> str:
         """What names this set holds, for error messages."""
