@@ -18,6 +18,13 @@ Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all 
 - true anomalies on the circular orbit are reported with argp = 0 (nu = argument of latitude);
 - angular-range guesses come from the circle-to-circle spiral formula at the orbits' semi-major axes,
   nothing from the seed's answers.
+
+Status: the geocentric leg converges (OM -> perturbations -> Tmin -> range for T*). The selenocentric
+leg does not yet: its OM (and Tmin) solution family, continued in the scale of the perturbations from
+the Keplerian problem, folds at ~0.92 (OM; ~0.84 for Tmin) of the Earth's pull, for every range tried
+(18.5-22.5 rev), integrated forward or backward (``selenocentric_leg_reversed``); continuing instead
+the start point along the Moon-Earth line towards L1 (``gamma``) stalls at gamma = 0.1482 of 0.1509.
+``solve_lunar`` then returns status 3 with the geocentric leg solved.
 """
 
 from __future__ import annotations

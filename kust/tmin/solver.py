@@ -732,3 +732,74 @@ def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, r
     T_end = float(thrust_n) / sh.sc.fu_n
     z, conv, n, msg = continuation(sh, z, sp0=T_start, sp1=T_end, stage="fixed-thrust", history=hist, tol=tol, dtau0=0.25)
     return _leg_result(sh, z, 0 if conv else 3, "converged" if conv else "fixed thrust: " + msg, hist, n, T_end)
+
+
+def arclength(shooter: Shooter, z0, sp0, sp1, history=None, ds0=0.05, ds_min=1e-5, ds_max=0.5, max_steps=300, tol=TOL_PATH,
+              stage="arclength", polish_shooter=None, polish_tol=1e-10):
+    """Pseudo-arclength continuation of f(z, sp) = 0 from a solution z0 at sp0 until sp reaches sp1, able to
+    pass folds (turning points) of the family where natural-parameter continuation stalls.
+
+    Unknowns are scaled by |z0| (floored) so that the arclength mixes them sensibly; tangent from the
+    bordered Jacobian [[J, f_sp], [t_prev]], Newton corrector on [f; t.(w - w_pred)] = 0, step adapted.
+    Returns (z, sp, converged, n_steps, message)."""
+    hist = history if history is not None else []
+    z = np.asarray(z0, dtype=float).copy()
+    n = z.size
+    scale = np.maximum(np.abs(z), 1e-3 * max(np.max(np.abs(z[:-1])), 1e-12))
+    scale = np.append(scale, 1.0)
+    w = np.append(z / scale[:-1], sp0)
+    direction = np.sign(sp1 - sp0)
+    t_prev = np.zeros(n + 1)
+    t_prev[-1] = direction
+    ds = ds0
+    steps = 0
+
+    def jac_w(wv):
+        f, J, fs = shooter.jacobian(wv[:-1] * scale[:-1], wv[-1], with_tau=True, dsp=1.0)
+        return f, np.hstack([J * scale[None, :-1], fs[:, None]])
+
+    f, Jw = jac_w(w)
+    while steps < max_steps:
+        steps += 1
+        A = np.vstack([Jw, t_prev[None, :]])
+        rhs = np.zeros(n + 1)
+        rhs[-1] = 1.0
+        try:
+            tan = _solve(A, rhs)
+        except np.linalg.LinAlgError:
+            return w[:-1] * scale[:-1], w[-1], False, steps, "singular bordered Jacobian"
+        tan /= np.linalg.norm(tan)
+        if np.dot(tan, t_prev) < 0:
+            tan = -tan
+        while True:
+            wp = w + ds * tan
+            wc = wp.copy()
+            ok = False
+            for it in range(8):
+                fc, Jc = jac_w(wc)
+                g = np.append(fc, np.dot(tan, wc - wp))
+                nc = float(np.linalg.norm(fc))
+                hist.append(Step(stage, float(wc[-1]), it, nc, float(np.max(np.abs(fc))), ds, tuple(wc[:-1] * scale[:-1])))
+                if not np.all(np.isfinite(g)) or shooter.last_status:
+                    break
+                if np.max(np.abs(fc)) < tol:
+                    ok = True
+                    break
+                try:
+                    wc = wc - _solve(np.vstack([Jc, tan[None, :]]), g)
+                except np.linalg.LinAlgError:
+                    break
+            if ok:
+                break
+            ds *= 0.5
+            if ds < ds_min:
+                return w[:-1] * scale[:-1], w[-1], False, steps, f"arclength step fell below {ds_min} at sp = {w[-1]:.6g}"
+        crossed = (wc[-1] - sp1) * direction >= 0
+        t_prev, w, f, Jw = tan, wc, fc, Jc
+        ds = min(ds * (1.5 if it <= 3 else 1.0), ds_max)
+        if crossed:
+            # land exactly on sp1 by Newton at fixed sp from the crossing point
+            z_end, conv, _, nrm = newton(polish_shooter or shooter, w[:-1] * scale[:-1], sp1, tol=polish_tol if polish_shooter else tol,
+                                         stage=stage + "/polish", history=hist)
+            return z_end, sp1, conv, steps, "converged" if conv else f"polish at sp1 failed (|f| = {nrm:.3g})"
+    return w[:-1] * scale[:-1], w[-1], False, steps, f"no arrival at sp1 in {max_steps} steps"
