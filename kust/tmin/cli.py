@@ -24,6 +24,8 @@ def register(parser):
     p.add_argument("--target", default="circular", choices=("circular", "elliptic"), help="lunar target orbit")
     p.add_argument("--time-scale", default="tdb", choices=("tdb", "tt", "paper"), help="time argument of the EML1 epoch")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
+    p.add_argument("--legs", default="both", choices=("both", "geocentric"),
+                   help="both legs (default) or only the geocentric one (its own JSON keys)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_lunar)
 
@@ -65,6 +67,21 @@ def _lunar(args) -> int:
     if not (math.isfinite(args.thrust) and args.thrust > 0):
         raise InputError(f"thrust: expected a positive number of newtons, got {args.thrust}")
     prob = LunarProblem(thrust_n=args.thrust, target=args.target, time_scale=args.time_scale)
+    if args.legs == "geocentric":
+        from .lunar import solve_geocentric
+
+        out, leg = solve_geocentric(prob)
+        if args.history:
+            with open(args.history, "w") as fh:
+                json.dump({"summary": out, "steps": [h.as_dict() for h in leg.history]}, fh)
+        if args.json:
+            print(json.dumps(out))
+        else:
+            print(f"T* = {args.thrust} N, geocentric leg (initial orbit -> EML1): {'converged' if out['converged'] else 'NOT converged'} ({out['message']})")
+            if out["converged"]:
+                print(f"  range {out['revs_geocentric']:.5f} rev, {out['duration_days']:.3f} d, {out['mass_at_eml1_kg']:.3f} kg at EML1, "
+                      f"departs {out['departure_days_before_eml1']:.3f} d before EML1 at nu = {out['nu0_deg']:.3f} deg")
+        return 0 if out["converged"] else 1
     res = solve_lunar(prob)
     if args.history:
         with open(args.history, "w") as fh:

@@ -237,3 +237,20 @@ def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
     if s1 is None or not s1.success:
         return LunarResult(3, "selenocentric leg: " + (s1.message if s1 else s0.message), prob, g1, s1 or s0, nu0, nuf, tuple(hist))
     return LunarResult(0, "converged", prob, g1, s1, nu0, nuf, tuple(hist))
+
+
+def solve_geocentric(prob: LunarProblem, log=None):
+    """Only the geocentric leg of the example (initial orbit -> EML1) with T_min = T*: a dict of its
+    range (rev), duration, mass at EML1, departure epoch and true anomaly, and the LegResult."""
+    eml = eml1_state(prob.epoch_utc, prob.time_scale)
+    x0, a0 = initial_orbit_mee(prob)
+    dL = spiral_range_guess(MU_EARTH, a0, eml.geocentric["a"], prob.m0_kg, prob.thrust_n)
+    g0, g1 = solve_leg_at_thrust(lambda d: geocentric_leg(prob, d, eml), dL, prob.thrust_n, "final", rtol=prob.rtol, log=log)
+    res = g1 if g1 is not None else g0
+    ok = g1 is not None and g1.success
+    out = {"thrust_N": prob.thrust_n, "converged": ok, "message": res.message,
+           "revs_geocentric": res.revs if ok else None, "duration_days": res.duration_s / DAY if ok else None,
+           "mass_at_eml1_kg": res.final_mass_kg if ok else None,
+           "departure_days_before_eml1": -res.t0_s / DAY if ok else None,
+           "nu0_deg": math.degrees((eml.mee_geo[5] - res.dL - math.atan2(x0[2], x0[1])) % (2 * math.pi)) if ok else None}
+    return out, res
