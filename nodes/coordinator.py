@@ -63,6 +63,7 @@ class Coordinator:
         for t in self.tasks:
             self.queue.add(TaskSpec(t.task_id, screening.TASK_KIND, STAGE, t.params))
         self.results: dict[str, dict] = {}
+        self._check_header = M.Header(run_id=node.cfg.run_id, seq=0, sender=node.cfg.node_id, send_time_ns=0)
         self.assigned_msg: dict[str, str] = {}  # task id -> id of the Task message of the current attempt
         self.workers: set[str] = set()
         self.recorders: set[str] = set()
@@ -137,10 +138,8 @@ class Coordinator:
         if msg is None:
             return
         try:
-            data = msg.data
-            cands = [screening.Transfer.from_dict(c) for c in data["candidates"]]
-            n_problems = int(data["n_problems"])
-        except (KeyError, TypeError, ValueError) as exc:
+            cands, n_problems = self._check_result(msg)
+        except Exception as exc:  # whatever is wrong with it, it is an invalid result, not a crash
             self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'data': {exc}")
             if self.queue.fail(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {exc}").status == "gave_up":
                 self.log.error("task %s given up after an invalid result", msg.task_id)
@@ -153,7 +152,26 @@ class Coordinator:
         elif o.status == "duplicate":
             self.log.info("duplicate result for %s from %s ignored (%s)", msg.task_id, msg.worker_id, o.detail)
         else:
-            self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'task_id': unknown task {msg.task_id!r}")
+            why = o.detail or f"unknown task {msg.task_id!r}"
+            self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'task_id': {why}")
+
+    def _check_result(self, msg):
+        """The candidates and problem count of a screening result, each candidate checked as the
+        LaunchCandidate it will be published as, and for a body of the task. Raises on anything else."""
+        data = msg.data
+        n_problems = data["n_problems"]
+        if isinstance(n_problems, bool) or not isinstance(n_problems, int) or n_problems < 0:
+            raise ValueError(f"n_problems: expected an integer >= 0, got {n_problems!r}")
+        spec = self.queue.spec(msg.task_id) if msg.task_id in self.queue else None
+        allowed = set(spec.params.get("bodies", ())) if spec is not None else set()
+        cands = []
+        for c in data["candidates"]:
+            t = screening.Transfer.from_dict(c)
+            if t.body not in allowed:
+                raise ValueError(f"candidate body {t.body!r} is not a body of task {msg.task_id}")
+            M.LaunchCandidate(header=self._check_header, **t.as_dict())  # validates ranges, finiteness, arrival > launch
+            cands.append(t)
+        return cands, n_problems
 
     def on_failure(self, sample) -> None:
         msg = self.node.decode_sample(sample, M.TaskFailure)
@@ -164,13 +182,12 @@ class Coordinator:
         self.log.warning("task %s attempt %d failed on %s: %s -> %s", msg.task_id, msg.attempt, msg.worker_id, msg.error, o.status)
 
     def on_status(self, sample) -> None:
-        """A heartbeat renews the lease of every task its worker holds (the one it computes and, with
-        prefetch, the next one)."""
+        """A heartbeat renews the lease of the task its worker says it computes, and only that one: an
+        assignment whose reply never reached the worker (its query timed out), or one held by an earlier
+        incarnation of a worker with the same id, is not renewed and expires."""
         msg = self.node.decode_sample(sample, M.NodeStatus)
-        if msg is not None and msg.state in ("busy", "idle"):
-            now = time.monotonic()
-            for task_id in self.queue.held_by(msg.node_id):
-                self.queue.renew(task_id, msg.node_id, now)
+        if msg is not None and msg.state == "busy" and msg.current_task:
+            self.queue.renew(msg.current_task, msg.node_id, time.monotonic())
 
     def on_alive(self, sample) -> None:
         parts = str(sample.key_expr).split("/")
@@ -275,7 +292,10 @@ def run(cfg: NodeConfig, stop: threading.Event) -> int:
             item = node.inbox.get(timeout)
             while item is not None:
                 tag, obj = item
-                handlers[tag](obj)
+                try:
+                    handlers[tag](obj)
+                except Exception:  # a bug or a hostile message must not take the run down
+                    co.log.exception("%s handler failed; the event is dropped", tag)
                 item = node.inbox.get(0) if len(node.inbox) else None
         co.stopped()
         node.set_state("stopping")

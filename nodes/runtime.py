@@ -109,7 +109,8 @@ def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:
         raise ValueError(f"mode: expected one of {_VALID_MODES}, got {node['mode']!r}")
     for key in ("connect", "listen"):
         if key in node:
-            node[key] = tuple(str(e) for e in node[key])
+            value = [node[key]] if isinstance(node[key], str) else node[key]  # `listen = "tcp/..."` is one endpoint
+            node[key] = tuple(str(e) for e in value)
     return NodeConfig(role=role, options=options, **node)
 
 

@@ -72,6 +72,8 @@ class _Entry:
     errors: list = field(default_factory=list)
     done_by: str = ""
     done_attempt: int = 0
+    issued: set = field(default_factory=set)
+    """(worker_id, attempt) of every assignment made: only those may complete the task."""
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,9 @@ class WorkQueue:
 
     def __contains__(self, task_id) -> bool:
         return task_id in self._tasks
+
+    def spec(self, task_id: str) -> TaskSpec:
+        return self._tasks[task_id].spec
 
     def state(self, task_id: str) -> str:
         return self._tasks[task_id].state
@@ -215,6 +220,7 @@ class WorkQueue:
             self._assigned[tid] = e
             e.attempt += 1
             e.worker_id = worker_id
+            e.issued.add((worker_id, e.attempt))
             e.expires_at = now + lease
             s = e.spec
             return Assignment(s.task_id, s.kind, s.stage, e.attempt, worker_id, lease, s.params, e.expires_at)
@@ -230,13 +236,15 @@ class WorkQueue:
 
     def complete(self, task_id: str, worker_id: str, attempt: int) -> Outcome:
         """A result arrived. Status: 'accepted' (count it), 'duplicate' (already done: ignore it),
-        'unknown' (no such task: ignore it)."""
+        'unknown' (no such task, or an attempt never issued to that worker: ignore it)."""
         e = self._tasks.get(task_id)
         if e is None:
             return Outcome("unknown", task_id, attempt)
         if e.state == DONE:
             self.n_duplicates += 1
             return Outcome("duplicate", task_id, attempt, f"already done by {e.done_by} (attempt {e.done_attempt})")
+        if (worker_id, attempt) not in e.issued:
+            return Outcome("unknown", task_id, attempt, f"attempt {attempt} was never issued to {worker_id}")
         late = e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt
         self._assigned.pop(task_id, None)
         if e.state == PENDING:

@@ -156,9 +156,10 @@ def resolve_grid(options: dict | None = None) -> dict:
     return g
 
 
-def launch_epochs(first_mjd: float, step_days: float, count: int) -> np.ndarray:
-    """``first + k * step`` for k = 0..count-1 (MJD), computed the same way everywhere."""
-    return first_mjd + step_days * np.arange(int(count), dtype=np.float64)
+def launch_epochs(first_mjd: float, step_days: float, count: int, start: int = 0) -> np.ndarray:
+    """``first + k * step`` for k = start..start+count-1 (MJD), computed the same way everywhere, so a
+    task's epochs are bit-identical to the same epochs of the whole grid."""
+    return first_mjd + step_days * np.arange(int(start), int(start) + int(count), dtype=np.float64)
 
 
 def _n_steps(first, last, step) -> int:
@@ -204,7 +205,8 @@ def make_tasks(grid: dict) -> list[Stage1Task]:
         for il, l0 in enumerate(range(0, nl, cl)):
             params = {
                 "bodies": names[b0 : b0 + cb],
-                "launch_first_mjd": grid["launch_first_mjd"] + l0 * grid["launch_step_days"],
+                "launch_first_mjd": grid["launch_first_mjd"],
+                "launch_index0": l0,
                 "launch_step_days": grid["launch_step_days"],
                 "n_launch": min(cl, nl - l0),
                 "tof_days": list(tofs),
@@ -238,7 +240,10 @@ def _check_params(params) -> tuple:
     if list(tofs) != sorted(tofs):
         raise InputError(f"tof_days: expected increasing times of flight, got {tofs!r}")
     vmax = _number(params, "vinf_max_kms", positive=True)
-    return list(names), first, step, n_launch, np.asarray(tofs, dtype=np.float64), vmax
+    i0 = _number(params, "launch_index0", integer=True) if "launch_index0" in params else 0
+    if i0 < 0:
+        raise InputError(f"launch_index0: expected >= 0, got {i0}")
+    return list(names), first, step, n_launch, np.asarray(tofs, dtype=np.float64), vmax, i0
 
 
 def screen(params: dict) -> ScreenResult:
@@ -246,14 +251,14 @@ def screen(params: dict) -> ScreenResult:
     flight with |v_inf| <= vinf_max_kms. Raises InputError on bad params (unknown body, bad numbers)."""
     from ..lambert import izzo2015  # imported here so the grid helpers work without compiling Lambert
 
-    names, first, step, n_launch, tofs, vmax = _check_params(params)
+    names, first, step, n_launch, tofs, vmax, i0 = _check_params(params)
     table = _bodies.load_gtoc4()
     idx = table.index(names) if names else np.empty(0, dtype=np.int64)
     m, nl, nt = len(names), n_launch, len(tofs)
     n = m * nl * nt
     if n == 0:
         return ScreenResult((), 0, 0)
-    launch = launch_epochs(first, step, nl)
+    launch = launch_epochs(first, step, nl, i0)
     earth = _bodies.earth()
     r_e, v_e = earth.state_at(np.zeros(nl, dtype=np.int64), launch)
 

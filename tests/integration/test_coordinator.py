@@ -181,9 +181,66 @@ def test_malformed_messages_are_rejected_logged_and_survived(harness):
     assert p.wait_log(lambda log: log.count("rejected") >= 7), p.log
     # still working: the bad result did not complete the task, the good one does
     assert p.proc.poll() is None
+    finished = h.collect(f"kust/{h.run_id}/finished")
     pub.put(M.encode(good))
-    reply = h.request("w1")
-    assert reply.status in ("task", "none_yet")
+    other = h.request("w1").task  # the second of the two tasks
+    assert other.task_id != task.task_id
+    pub.put(M.encode(_result(h, other, "w1")))
+    assert finished.wait_for(lambda it: len(it) == 1, 30, p), p.log  # the good results completed the run
+    fin = finished.decoded(M.RunFinished)[0]
+    assert fin.status == "ok" and fin.summary["n_reissued"] == 0
+
+
+def _status(h, worker_id, state, current_task=""):
+    return M.NodeStatus(header=M.Sequencer(h.run_id, worker_id).header(), node_id=worker_id, role="screener",
+                        state=state, current_task=current_task)
+
+
+def test_an_assignment_the_worker_never_received_expires_despite_its_heartbeats(harness):
+    # the reply to a query can be lost (the worker's query timed out); the worker's heartbeats name the
+    # task it computes, so they renew that one only, and the lost assignment expires and is re-issued
+    h = harness
+    p = _start(h, lease_s=1.0)
+    status = h.publisher(f"kust/{h.run_id}/status/wbusy")
+    h.wait_matching(status)
+    lost = h.request("wbusy").task  # never computed
+    kept = h.request("wbusy").task  # computed: its heartbeats name it
+    reissued = None
+    deadline = time.monotonic() + 30  # a timeout, not an expectation: the lease is 1 s
+    while time.monotonic() < deadline and reissued is None:
+        status.put(M.encode(_status(h, "wbusy", "busy", kept.task_id)))
+        r = h.request("w2", timeout=1.0)
+        if r is not None and r.status == "task":
+            reissued = r.task
+        time.sleep(0.1)
+    assert reissued is not None and reissued.task_id == lost.task_id and reissued.attempt == 2, p.log
+    assert r.status == "task"
+    assert h.request("w2").status == "none_yet"  # the task its heartbeats named stays with wbusy
+
+
+def test_hostile_results_do_not_stop_the_coordinator(harness):
+    h = harness
+    p = _start(h)
+    pub = h.publisher(f"kust/{h.run_id}/results/w1")
+    h.wait_matching(pub)
+    task = h.request("w1").task
+    body = task.params["bodies"][0]
+    cand = {"body": body, "launch_mjd": 57040.0, "arrival_mjd": 57060.0, "vinf_kms": [1.0, 1.0, 1.0], "vinf_norm_kms": 1.7320508075688772}
+    hostile = [
+        {"candidates": [], "n_problems": float("inf")},
+        {"candidates": [dict(cand, arrival_mjd=57030.0)], "n_problems": 1},
+        {"candidates": [dict(cand, vinf_kms=[float("nan"), 1.0, 1.0])], "n_problems": 1},
+        {"candidates": [dict(cand, body="1580")], "n_problems": 1},  # not a body of this task
+    ]
+    for data in hostile:
+        pub.put(M.encode(_result(h, task, "w1", data=data)))
+    assert p.wait_log(lambda log: log.count("invalid result") >= len(hostile) or log.count("rejected") >= len(hostile), 30), p.log
+    # an attempt that was never issued does not complete a task
+    other = h.request("w1").task
+    pub.put(M.encode(_result(h, M.Task(header=other.header, task_id=other.task_id, kind=other.kind, stage=1, attempt=7,
+                                         worker_id="w1", lease_s=1.0, params=other.params), "w1")))
+    assert p.wait_log(lambda log: "attempt 7 was never issued to w1" in log, 30), p.log
+    assert p.proc.poll() is None, p.log
 
 
 def test_sigterm_is_a_clean_shutdown(harness):

@@ -46,7 +46,7 @@ def test_tasks_cover_every_problem_once_with_stable_ids():
         p = t.params
         for b in p["bodies"]:
             for k in range(p["n_launch"]):
-                cell = (b, p["launch_first_mjd"] + k * p["launch_step_days"])
+                cell = (b, p["launch_first_mjd"] + (p["launch_index0"] + k) * p["launch_step_days"])
                 assert cell not in seen
                 seen.add(cell)
     assert len(seen) == 1436 * 401
@@ -188,3 +188,17 @@ def test_bad_task_params_raise_input_error(change, field):
         S.screen({**params, **change})
     with pytest.raises(InputError, match="missing"):
         S.screen({"bodies": []})
+
+
+def test_task_epochs_are_bit_identical_to_the_whole_grid_for_any_step():
+    # 7.3 days is not exact in binary: first + l0*step + k*step != first + (l0+k)*step in the last bits
+    grid = S.resolve_grid({"bodies": ["2007FS3"], "launch_first_mjd": 57033.0, "launch_last_mjd": 58033.0,
+                           "launch_step_days": 7.3, "chunk_launches": 13})
+    n = S.grid_size(grid)["n_launch"]
+    whole = S.launch_epochs(grid["launch_first_mjd"], grid["launch_step_days"], n)
+    pieces = [S.launch_epochs(t.params["launch_first_mjd"], t.params["launch_step_days"], t.params["n_launch"],
+                              t.params["launch_index0"]) for t in S.make_tasks(grid)]
+    assert np.array_equal(np.concatenate(pieces), whole)
+    split = S.merge_stage1(S.screen(t.params).candidates for t in S.make_tasks(grid))
+    one = S.merge_stage1([S.screen(S.make_tasks({**grid, "chunk_launches": 0})[0].params).candidates])
+    assert S.stage1_digest(split) == S.stage1_digest(one)

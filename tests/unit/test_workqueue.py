@@ -196,3 +196,13 @@ def test_random_schedules_lose_nothing_and_count_nothing_twice(seed):
             accepted.append(a.task_id)
     assert sorted(accepted) == [s.task_id for s in _specs(n)]
     assert q.complete_ok and q.n_done == n and q.n_pending == 0 and q.n_assigned == 0
+
+
+def test_a_result_for_an_attempt_never_issued_is_not_accepted():
+    q = WorkQueue(_specs(2))
+    a = q.assign("w1", 0.0)
+    assert q.complete(a.task_id, "w1", a.attempt + 5).status == "unknown"
+    assert q.complete(a.task_id, "w9", a.attempt).status == "unknown"
+    assert q.complete("t001", "w9", 1).status == "unknown"  # pending, never issued
+    assert q.state("t001") == PENDING and q.state(a.task_id) == ASSIGNED
+    assert q.complete(a.task_id, "w1", a.attempt).status == "accepted"
