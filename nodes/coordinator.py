@@ -222,7 +222,7 @@ class Coordinator:
             digest = screening.stage1_digest(kept)
             for t in kept:
                 node.send(M.LaunchCandidate, **t.as_dict())
-            best = [t.as_dict() for t in sorted(kept, key=lambda t: (t.vinf_norm_kms, t.body, t.launch_mjd))[:10]]
+            best = [t.as_dict() for t in screening.best_transfers(kept)]
             node.send(M.StageSummary, stage=STAGE, n_tasks=len(self.tasks), n_results=len(self.results),
                       n_failures=self.n_failure_msgs, n_reissued=self.queue.n_reissued, n_kept=len(kept),
                       digest=digest, best=tuple(best))

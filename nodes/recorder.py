@@ -85,6 +85,10 @@ def rejected_topic(run_id: str, key: str) -> str:
     return f"kust/{run_id}/rejected/raw/{key}"
 
 
+RAW_KEEP_BYTES = 64 * 1024
+"""At most this many bytes of a rejected payload are written (the error says how large it was)."""
+
+
 def classify(prefix: str, key: str, payload: bytes):
     """``(message, None)`` when ``payload`` is a valid message for ``key`` (under ``prefix`` =
     ``kust/<run>/``: type, run id and key detail agree), else ``(None, error text)``."""
@@ -202,6 +206,8 @@ class RunRecorder:
         """Validate and write one received payload; True if it was a valid message for ``key``."""
         payload = bytes(payload)
         msg, error = classify(self._prefix, key, payload)
+        if isinstance(msg, messages.LivelinessChange):  # that channel is the recorder's own record of tokens
+            msg, error = None, "LivelinessChange: published by another node; only the recorder writes the alive channel"
         if msg is not None:
             self.write_valid(key, type(msg), payload, msg.header.seq, msg.header.send_time_ns, log_time_ns, msg)
         else:
@@ -233,7 +239,11 @@ class RunRecorder:
         now = time.time_ns() if log_time_ns is None else int(log_time_ns)
         log_time = max(now, self._last_log_ns)
         self._last_log_ns = log_time
-        self._write_raw(key, bytes(payload), error, log_time)
+        payload = bytes(payload)
+        if len(payload) > RAW_KEEP_BYTES:  # a hostile payload must not blow up the recording
+            error = f"{error} (payload of {len(payload)} bytes; the first {RAW_KEEP_BYTES} kept)"
+            payload = payload[:RAW_KEEP_BYTES]
+        self._write_raw(key, payload, error, log_time)
         self._after_add(log_time)
 
     def _write_raw(self, key: str, payload: bytes, error: str, log_time: int) -> None:

@@ -496,6 +496,8 @@ def verify(rec: Recording) -> Verification:
         if e.index > end_index:
             if isinstance(msg, (M.TaskResult, M.TaskFailure)):
                 v.notes.append(f"{type(msg).__name__} for {msg.task_id} from {msg.worker_id} arrived after the stage closed (ignored)")
+            elif isinstance(msg, M.Task):
+                v.differ(f"task {msg.task_id}: issued (attempt {msg.attempt}) after the stage closed")
             continue
         if isinstance(msg, M.Task):
             prev = issues[msg.task_id]
@@ -625,6 +627,8 @@ def verify(rec: Recording) -> Verification:
         strays = [b for b in best if json.dumps(b, sort_keys=True) not in kept_keys]
         if strays:
             v.differ(f"StageSummary.best holds {len(strays)} entr(ies) not in the kept set, e.g. {strays[0]}")
+        if len(best) != min(screening.BEST_COUNT, len(kept)):
+            v.differ(f"StageSummary.best holds {len(best)} entries, expected {min(screening.BEST_COUNT, len(kept))} (the lowest |v_inf|)")
         lowest = sorted(t.vinf_norm_kms for t in kept)[: len(best)]
         if not strays and sorted(b["vinf_norm_kms"] for b in best) != lowest:
             v.differ("StageSummary.best is not the lowest-|v_inf| part of the kept set")
@@ -636,8 +640,11 @@ def verify(rec: Recording) -> Verification:
             v.differ("RunFinished says 'ok' but not every task has an accepted result")
         if complete and fin.status != "ok":
             v.differ(f"RunFinished says {fin.status!r} but every task has an accepted result")
-        for name, want in (("digest", digest), ("n_kept", len(kept))):
-            if name in fin.summary and fin.summary[name] != want:
+        n_problems = sum(int(r.msg.data["n_problems"]) for r in accepted.values()) if complete else None
+        for name, want in (("digest", digest), ("n_kept", len(kept)), ("n_problems", n_problems)):
+            if fin.status == "ok" and name not in fin.summary:
+                v.differ(f"RunFinished.summary has no {name!r} (re-derived {want!r})")
+            elif name in fin.summary and want is not None and fin.summary[name] != want:
                 v.differ(f"RunFinished.summary.{name} is {fin.summary[name]!r}, re-derived {want!r}")
     return v
 

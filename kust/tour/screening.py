@@ -305,6 +305,15 @@ def merge_stage1(candidate_lists) -> list[Transfer]:
     return kept
 
 
+BEST_COUNT = 10
+"""How many transfers a stage summary lists as the best."""
+
+
+def best_transfers(kept) -> list:
+    """The ``BEST_COUNT`` kept transfers of lowest |v_inf| (ties: body, launch epoch)."""
+    return sorted(kept, key=lambda t: (t.vinf_norm_kms, t.body, t.launch_mjd))[:BEST_COUNT]
+
+
 def canonical_line(t: Transfer) -> str:
     """The canonical encoding of one transfer (compact JSON, sorted keys; floats as shortest repr)."""
     return json.dumps(t.as_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)

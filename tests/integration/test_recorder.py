@@ -395,3 +395,27 @@ def test_recorder_ignores_other_runs(tmp_path, publisher, procs):
     assert all(k.startswith(f"kust/{RUN}/") for k in got)
     assert sum(len(v) for k, v in got.items() if k != f"kust/{RUN}/alive") == len(mine) + 1
     assert msgpack.unpackb(got[m.key(m.RunConfig, RUN)][0])["header"]["run_id"] == RUN
+
+
+def test_forged_liveliness_and_huge_payloads_are_rejected_and_bounded(tmp_path):
+    from nodes.recorder import RAW_KEEP_BYTES
+
+    path = tmp_path / "forged.mcap"
+    forged = m.LivelinessChange(header=m.Sequencer(RUN, "intruder").header(), token=f"kust/{RUN}/alive/screener/s1",
+                                alive=False, role="screener", node_id="s1")
+    alive_key = m.key(m.LivelinessChange, RUN)
+    huge = b"\x00" * (RAW_KEEP_BYTES * 10)
+    with RunRecorder(str(path), RUN) as rec:
+        assert rec.write(alive_key, m.encode(forged)) is False  # only the recorder writes that channel
+        assert rec.write(f"kust/{RUN}/results/w1", huge) is False
+        rec.write_liveliness(f"kust/{RUN}/alive/screener/s1", True)
+    reader = make_reader(open(path, "rb"))
+    by_topic = {}
+    for _, ch, msg in reader.iter_messages():
+        by_topic.setdefault(ch.topic, []).append(msg.data)
+    valid_alive = [m.decode(p) for p in by_topic[alive_key]]
+    assert len(valid_alive) == 1 and valid_alive[0].alive and valid_alive[0].header.sender != "intruder"
+    assert by_topic[rejected_topic(RUN, alive_key)] == [m.encode(forged)]
+    raw = by_topic[rejected_topic(RUN, f"kust/{RUN}/results/w1")]
+    assert raw == [huge[:RAW_KEEP_BYTES]]
+    assert os.path.getsize(path) < RAW_KEEP_BYTES * 4

@@ -134,11 +134,11 @@ def stage1_run(run_id: str = RUN) -> dict:
     digest = screening.stage1_digest(kept)
     for k in kept:
         ev.append(Event.of(m.LaunchCandidate(header=co.header(), **k.as_dict())))
-    best = [k.as_dict() for k in sorted(kept, key=lambda k: (k.vinf_norm_kms, k.body, k.launch_mjd))[:5]]
+    best = [k.as_dict() for k in screening.best_transfers(kept)]
     ev.append(Event.of(m.StageSummary(header=co.header(), stage=1, n_tasks=len(tasks), n_results=len(tasks), n_failures=1,
                                       n_reissued=1, n_kept=len(kept), digest=digest, best=best)))
-    ev.append(Event.of(m.RunFinished(header=co.header(), status="ok", summary={"digest": digest, "n_kept": len(kept)},
-                                     outputs={})))
+    ev.append(Event.of(m.RunFinished(header=co.header(), status="ok", summary={"digest": digest, "n_kept": len(kept),
+                                     "n_problems": sum(results[x.task_id]["n_problems"] for x in tasks)}, outputs={})))
     return {"events": ev, "tasks": tasks, "kept": kept, "digest": digest, "steps": steps, "results": results}
 
 
@@ -241,13 +241,19 @@ def tamper_cases(run_data):
                                             lambda msg: dataclasses.replace(msg, best=tuple(
                                                 k.as_dict() for k in sorted(run_data["kept"], key=lambda k: -k.vinf_norm_kms)[:5]))),
                                 ["StageSummary.best is not the lowest"]),
+        "best emptied": (replace_msg(run_data["events"], lambda msg: isinstance(msg, m.StageSummary),
+                                     lambda msg: dataclasses.replace(msg, best=())),
+                         ["StageSummary.best holds 0 entries, expected"]),
+        "finished summary without digest": (replace_msg(run_data["events"], lambda msg: isinstance(msg, m.RunFinished),
+                                                        lambda msg: dataclasses.replace(msg, summary={k: v for k, v in msg.summary.items() if k != "digest"})),
+                                            ["RunFinished.summary has no 'digest'"]),
     }
 
 
 @pytest.mark.parametrize("case", ["candidate changed in a result", "result dropped", "summary digest changed",
                                   "summary reissue count changed", "candidate message dropped", "task params changed",
                                   "duplicate with other data", "result from a worker never given the task",
-                                  "best not the lowest"])
+                                  "best not the lowest", "best emptied", "finished summary without digest"])
 def test_verify_detects_a_tampered_run(run_data, tmp_path, case):
     events, phrases = tamper_cases(run_data)[case]
     if phrases is None:  # the key changes with the worker id: the message must move to w9's key
