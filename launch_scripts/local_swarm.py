@@ -21,7 +21,6 @@ import collections
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -31,26 +30,11 @@ from dataclasses import dataclass, field
 import zenoh
 
 import messages as M
+from nodes.runtime import free_port, session_config
 
 
 class SwarmError(RuntimeError):
     """The swarm could not start, or a child died; the message carries the child's last log lines."""
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _zconf(mode: str, connect=(), listen=()) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return c
 
 
 @dataclass
@@ -209,7 +193,7 @@ class LocalSwarm:
         while time.monotonic() < deadline:
             self._check_children()
             try:
-                self.session = zenoh.open(_zconf("client", connect=[self.endpoint]))
+                self.session = zenoh.open(session_config("client", connect=[self.endpoint]))
                 return
             except zenoh.ZError as exc:  # the coordinator is not listening yet
                 last = exc

@@ -12,6 +12,7 @@ import importlib.metadata as _md
 import json
 import logging
 import os
+import socket
 import platform
 import queue
 import signal
@@ -129,6 +130,18 @@ def zenoh_config(cfg: NodeConfig) -> zenoh.Config:
     # Always explicit: zenoh's own default would listen on every interface (tcp/[::]:0 or :7447).
     conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     return conf
+
+
+def session_config(mode: str, connect=(), listen=()) -> zenoh.Config:
+    """A zenoh config for a plain session (a launcher's observer, a test's peer): multicast off, endpoints explicit."""
+    return zenoh_config(NodeConfig(role="session", run_id="-", node_id="-", mode=mode, connect=tuple(connect), listen=tuple(listen)))
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def open_session(cfg: NodeConfig) -> zenoh.Session:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -20,21 +19,11 @@ import pytest
 import zenoh
 
 import messages as M
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from nodes.runtime import free_port, session_config  # noqa: F401 (free_port is used by the tests)
 
 
 def zconf(mode: str, connect=(), listen=()) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    return c
+    return session_config(mode, connect, listen)
 
 
 class NodeProc:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ import zenoh
 from mcap.reader import NonSeekingReader, make_reader
 
 import messages as m
+from nodes.runtime import free_port
 from nodes.recorder import RecordingScan, RunRecorder, rejected_topic, scan_recording
 from nodes.runtime import NodeConfig
 
@@ -31,12 +31,6 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def peer_config(listen=None, connect=None) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')

@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ import pytest
 import zenoh
 
 import messages as m
+from nodes.runtime import free_port
 from kust.cli import main as kust_main
 from kust.tour import screening
 from nodes import tools
@@ -36,12 +36,6 @@ GRID = {"bodies": BODIES, "chunk_bodies": 2, "launch_step_days": 10.0, "chunk_la
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def peer_config(listen=(), connect=(), mode: str = "peer") -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
