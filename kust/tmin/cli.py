@@ -29,11 +29,16 @@ def register(parser):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_lunar)
 
-    p = sub.add_parser("leg", help="minimum thrust of an unperturbed heliocentric leg between fixed states and epochs")
-    p.add_argument("--r0", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="initial position, km")
-    p.add_argument("--v0", type=float, nargs=3, required=True, metavar=("VX", "VY", "VZ"), help="initial velocity, km/s")
-    p.add_argument("--rf", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="final position, km")
-    p.add_argument("--vf", type=float, nargs=3, required=True, metavar=("VX", "VY", "VZ"), help="final velocity, km/s")
+    p = sub.add_parser("leg", help="minimum thrust of an unperturbed heliocentric leg between fixed states and epochs",
+                       description="Minimum thrust of a heliocentric leg between fixed states at fixed epochs. Each end is "
+                                   "given as a state (--r0/--v0, --rf/--vf) or as a GTOC4 body (--from, --to: the body's "
+                                   "state at that epoch, i.e. a rendezvous-to-rendezvous leg).")
+    p.add_argument("--r0", type=float, nargs=3, metavar=("X", "Y", "Z"), help="initial position, km")
+    p.add_argument("--v0", type=float, nargs=3, metavar=("VX", "VY", "VZ"), help="initial velocity, km/s")
+    p.add_argument("--rf", type=float, nargs=3, metavar=("X", "Y", "Z"), help="final position, km")
+    p.add_argument("--vf", type=float, nargs=3, metavar=("VX", "VY", "VZ"), help="final velocity, km/s")
+    p.add_argument("--from", dest="body0", metavar="NAME", help="start on this GTOC4 body (EARTH or an asteroid) at mjd0")
+    p.add_argument("--to", dest="bodyf", metavar="NAME", help="end on this GTOC4 body at mjdf")
     p.add_argument("--mjd0", type=float, required=True, help="departure epoch, MJD")
     p.add_argument("--mjdf", type=float, required=True, help="arrival epoch, MJD")
     p.add_argument("--revs", type=int, default=None, help="whole revolutions to add to the angle (default: try 0..2)")
@@ -105,11 +110,26 @@ def _lunar(args) -> int:
     return 0 if out["converged"] else 1
 
 
+def _leg_end(body, r, v, mjd, body_flag, state_flags):
+    """One end of a leg: a body's state at ``mjd``, or the given state; exactly one of the two."""
+    if body is not None:
+        if r is not None or v is not None:
+            raise InputError(f"{body_flag}: expected either {body_flag} or {state_flags}, got both")
+        from .. import bodies
+
+        rb, vb = bodies.state(body, mjd)
+        return rb[0], vb[0]
+    if r is None or v is None:
+        raise InputError(f"{state_flags}: expected both (or {body_flag} NAME), got {'neither' if r is None and v is None else 'one'}")
+    return r, v
+
+
 def _leg(args) -> int:
     from .leg import solve_helio_leg
 
-    res = solve_helio_leg(args.r0, args.v0, args.rf, args.vf, args.mjd0, args.mjdf, revs=args.revs,
-                          m0=args.m0, isp=args.isp, tmax=args.tmax)
+    r0, v0 = _leg_end(args.body0, args.r0, args.v0, args.mjd0, "--from", "--r0/--v0")
+    rf, vf = _leg_end(args.bodyf, args.rf, args.vf, args.mjdf, "--to", "--rf/--vf")
+    res = solve_helio_leg(r0, v0, rf, vf, args.mjd0, args.mjdf, revs=args.revs, m0=args.m0, isp=args.isp, tmax=args.tmax)
     out = res.summary()
     if args.json:
         print(json.dumps(out))

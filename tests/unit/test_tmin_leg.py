@@ -61,3 +61,22 @@ def test_cli_leg_json():
     assert out.returncode == (0 if data["converged"] else 1)
     assert data["converged"] and data["thrust_N"] > 0
     assert {"thrust_N", "revs", "feasible", "tmax_N", "candidates", "final_mass_kg"} <= set(data)
+
+
+def test_cli_leg_between_gtoc4_bodies_equals_the_explicit_states():
+    from kust import bodies
+
+    named = subprocess.run([sys.executable, "-m", "kust", "tmin", "leg", "--from", "EARTH", "--to", "2006TB7", "--mjd0", "59060",
+                            "--mjdf", "59120", "--json"], capture_output=True, text=True, timeout=300)
+    r, v = bodies.state(["EARTH", "2006TB7"], [59060.0, 59120.0])
+    explicit = subprocess.run([sys.executable, "-m", "kust", "tmin", "leg", "--r0", *(repr(float(x)) for x in r[0]), "--v0", *(repr(float(x)) for x in v[0]),
+                               "--rf", *(repr(float(x)) for x in r[1]), "--vf", *(repr(float(x)) for x in v[1]), "--mjd0", "59060", "--mjdf", "59120", "--json"],
+                              capture_output=True, text=True, timeout=300)
+    a, b = json.loads(named.stdout), json.loads(explicit.stdout)
+    assert a["converged"] and a["thrust_N"] == b["thrust_N"] and a["thrust_N"] > 0.135 and a["feasible"] is False
+    bad = subprocess.run([sys.executable, "-m", "kust", "tmin", "leg", "--from", "EARTH", "--r0", "1", "2", "3", "--to", "1580",
+                          "--mjd0", "59060", "--mjdf", "59120"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--from: expected either --from or --r0/--v0, got both" in bad.stderr
+    unknown = subprocess.run([sys.executable, "-m", "kust", "tmin", "leg", "--from", "NOPE", "--to", "1580", "--mjd0", "59060",
+                              "--mjdf", "59120"], capture_output=True, text=True, timeout=120)
+    assert unknown.returncode == 2 and "unknown body 'NOPE'" in unknown.stderr
