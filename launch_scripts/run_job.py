@@ -107,7 +107,7 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
         M.Header(run_id=run_id, seq=0, sender="kust-run", send_time_ns=0)
     except M.MessageError:
         raise InputError(f"--run: expected an id without '/', '*', '$', '?', '#' or spaces, got {run_id!r}") from None
-    out = Path(out) if out else Path("kust-runs") / run_id
+    out = Path(out) if out else Path("recordings") / run_id
     out.mkdir(parents=True, exist_ok=True)
     record = Path(record) if record else out / "run.mcap"
     record.parent.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ def register_run(parser):
                         help="run profile: 'full' (default: the whole stage-one grid), 'quick' (a reduced grid), or a TOML file")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="screener processes (default: the profile's, else 2)")
-    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default kust-runs/<run id>)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default recordings/<run id>)")
     parser.add_argument("--record", default=None, metavar="FILE.mcap", help="where the recording goes (default DIR/run.mcap)")
     parser.add_argument("--run", dest="run_id", default=None, help="run id (default: run-<time>-<random>)")
     parser.add_argument("--quiet", action="store_true", help="no progress, no summary unless the run fails")
