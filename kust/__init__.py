@@ -8,4 +8,12 @@ report per-element failure as status arrays. Classical elements are ordered (a, 
 This package is pure numerics and data: it imports no transport, codec or recording library.
 """
 
+import os as _os
+
+# OpenMP threads that spin while waiting make the numba prange kernels many times slower than the serial
+# ones as soon as another process wants the cores (a batch of 2000 Lambert problems: 17x slower with one
+# busy process on a 2-core machine); sleeping waits cost nothing measurable when the cores are free. Read by
+# libgomp when numba first starts its OpenMP pool, so it is set here, before any kernel; a user setting wins.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 __version__ = "0.1.0"

@@ -25,17 +25,10 @@ returns the status array with the reasons).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
-
-# OpenMP threads that spin while waiting make the prange kernels many times slower than the serial ones as
-# soon as another process wants the cores (a batch of 2000 Lambert problems: 17x slower with one busy
-# process on a 2-core machine); sleeping waits cost nothing measurable when the cores are free. Read by
-# libgomp when numba first starts its OpenMP pool; an explicit user setting wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 KEPLER_OK = 0
 """Converged."""

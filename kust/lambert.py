@@ -28,18 +28,13 @@ kernel, or to a numba ``prange`` kernel for batches of at least ``PARALLEL_THRES
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 from numba import njit, prange
 
-# OpenMP threads that spin while waiting make the prange kernels many times slower than the serial ones as
-# soon as another process wants the cores (a batch of 2000 Lambert problems: 17x slower with one busy
-# process on a 2-core machine); sleeping waits cost nothing measurable when the cores are free. Read by
-# libgomp when numba first starts its OpenMP pool; an explicit user setting wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from .kepler import _own  # the shared wrapper-side array normaliser
 
 OK = 0
 NO_SOLUTION = 1
@@ -380,16 +375,6 @@ class LambertResult:
             return "no problems"
         counts = {int(c): int(k) for c, k in zip(*np.unique(self.status, return_counts=True))}
         return "; ".join(f"{k} {STATUS_MESSAGES[c]}" for c, k in sorted(counts.items()))
-
-
-def _own(a, shape):
-    """``a`` as a C-contiguous, writable float64 array of ``shape`` (broadcast and copied only when needed;
-    a read-only or strided view would cost the kernels a second compiled specialisation)."""
-    if a.shape == shape and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    out = np.empty(shape)
-    out[...] = a
-    return out
 
 
 def _as_problems(r1, r2, tof):
