@@ -466,6 +466,8 @@ _E5 = np.ascontiguousarray(_dc.E5)
 NSTAGE = _dc.N_STAGES
 MAX_STEP_K = 0.5
 """Largest integration step in the angle K, rad (at least ~13 steps per revolution)."""
+Q_MIN = 1e-3
+"""Smallest q = p/r the integration follows (status 5 below it)."""
 
 
 @njit(cache=True, error_model="numpy")
@@ -480,7 +482,10 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     """Integrate the canonical system from K = 0 to K = Kf (complex allowed).
 
     Returns (y_f, n_accepted, n_rejected, status): status 0 ok, 1 too many steps, 2 step underflow,
-    3 non-finite state. If record, accepted points are written to rec[k] = (s, y...) (real parts).
+    3 non-finite state, 4 the time left the ephemeris table (its cubic would be extrapolated), 5 the
+    orbit degenerated (p <= 0 or q <= 0: the elements no longer describe it). 4 and 5 stop at once
+    instead of spending max_steps on an escaping arc, whose K hardly advances.
+    If record, accepted points are written to rec[k] = (s, y...) (real parts).
     """
     A, B, C, E3, E5 = _A, _B, _C, _E3, _E5
     n = NY
@@ -498,6 +503,9 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     nacc = 0
     nrej = 0
     status = 0
+    nb = int(par[6])
+    t_lo = par[4]
+    t_hi = par[4] + (eph.shape[1] - 1) * par[5]
     if record:
         rec[0, 0] = 0.0
         for i in range(n):
@@ -563,6 +571,12 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
                 rec[nacc, 0] = s
                 for i in range(n):
                     rec[nacc, 1 + i] = y[i].real
+            if nb > 0 and (y[I_T].real < t_lo or y[I_T].real > t_hi):
+                status = 4
+                break
+            if y[I_P].real <= 0.0 or 1.0 + y[I_EX].real * math.cos((Kf * s + y[I_LK]).real) + y[I_EY].real * math.sin((Kf * s + y[I_LK]).real) <= Q_MIN:
+                status = 5
+                break
             fac = 10.0 if err == 0.0 else min(10.0, 0.9 * err ** (-1.0 / 8.0))
             if not last:
                 h = min(h * fac, hmax)

@@ -20,11 +20,20 @@ Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all 
   nothing from the seed's answers.
 
 Status: the geocentric leg converges (OM -> perturbations -> Tmin -> range for T*). The selenocentric
-leg does not yet: its OM (and Tmin) solution family, continued in the scale of the perturbations from
-the Keplerian problem, folds at ~0.92 (OM; ~0.84 for Tmin) of the Earth's pull, for every range tried
-(18.5-22.5 rev), integrated forward or backward (``selenocentric_leg_reversed``); continuing instead
-the start point along the Moon-Earth line towards L1 (``gamma``) stalls at gamma = 0.1482 of 0.1509.
-``solve_lunar`` then returns status 3 with the geocentric leg solved.
+leg does not yet. Every continuation path tried from a solvable problem to the real one turns back
+before reaching it:
+- in the scale of the perturbations from the Keplerian problem, the OM family folds at ~0.92 of the
+  Earth's pull (~0.84 for Tmin), for every range tried (18.5-22.5 rev), integrated forward or backward
+  (``selenocentric_leg_reversed``); pseudo-arclength past the fold snakes back and forth between 0.16
+  and 0.93 without reaching 1;
+- moving the start point along the Moon-Earth line towards L1 (``gamma``, full perturbations): with
+  the range fixed the OM family stalls at gamma = 0.1484 of 0.15093; with the thrust fixed at T* =
+  0.2 N and the range free, the Tmin family (20.10 rev at gamma = 0.13) folds at gamma = 0.14470
+  (19.95 rev) and ends on its way back at a singular point, gamma = 0.143676 (20.06 rev).
+Along that family the start drifts outward (towards L1) for days before falling to the first
+periselene, and the first aposelene rises towards the neck: the solutions near L1 belong to another
+family, one that thrusts into the Moon's well from the start. ``solve_lunar`` returns status 3 with
+the geocentric leg solved.
 """
 
 from __future__ import annotations

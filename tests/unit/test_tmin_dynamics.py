@@ -121,3 +121,30 @@ def test_unperturbed_ballistic_arc_is_kepler():
 
     dt = (mean_anomaly(0.4 + kf) - mean_anomaly(0.4)) * a**1.5
     assert yf[D.I_T].real == pytest.approx(dt, rel=1e-9)
+
+
+def test_integration_stops_when_it_leaves_the_ephemeris_table():
+    """Past the table's last epoch the perturbations would be an extrapolated cubic: status 4, at once."""
+    par, eph = _fake_model()  # table epochs 0 .. 99.75
+    par[2] = D.MODE_OM
+    y = np.zeros(D.NY, dtype=complex)
+    y[:8] = [1.0, 0.05, 0.0, 0.1, 0.0, 0.0, 1.0, 5.0]
+    yf, na, nr, st = D.integrate(y, complex(40 * math.pi), 1.0 + 0j, par, eph, 1e-10, 1e-10, 1e-3, 100000, False, np.zeros((1, 19)))
+    assert st == 4
+    assert 99.75 < yf[D.I_T].real < 99.75 + 2.0  # stopped within a step of the table's end
+    assert na < 1000
+    # the same arc inside the table integrates to the end
+    yf, na, nr, st = D.integrate(y, complex(4 * math.pi), 1.0 + 0j, par, eph, 1e-10, 1e-10, 1e-3, 100000, False, np.zeros((1, 19)))
+    assert st == 0 and yf[D.I_T].real < 99.75
+
+
+def test_integration_stops_on_an_escape_the_angle_cannot_follow():
+    """A hyperbolic arc driven past its asymptote (q -> 0, dt/dK -> inf): status 5 after a few steps,
+    not max_steps of ever smaller ones."""
+    par = np.array([1.0, 8.0, 0.0, 0.0, 0.0, 1.0, 0])
+    y = np.zeros(D.NY, dtype=complex)
+    y[:8] = [1.0, 1.5, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]  # q = 0 at L = acos(-2/3) = 2.30 rad
+    yf, na, nr, st = D.integrate(y, complex(3.0), 0j, par, np.zeros((1, 2, 6)), 1e-10, 1e-10, 1e-3, 100000, False, np.zeros((1, 19)))
+    assert st == 5
+    assert na + nr < 1000
+    assert np.all(np.isfinite(yf.real))
