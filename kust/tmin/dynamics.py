@@ -482,9 +482,10 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     """Integrate the canonical system from K = 0 to K = Kf (complex allowed).
 
     Returns (y_f, n_accepted, n_rejected, status): status 0 ok, 1 too many steps, 2 step underflow,
-    3 non-finite state, 4 the time left the ephemeris table (its cubic would be extrapolated), 5 the
-    orbit degenerated (p <= 0 or q <= 0: the elements no longer describe it). 4 and 5 stop at once
-    instead of spending max_steps on an escaping arc, whose K hardly advances.
+    3 non-finite state, 4 the time left the ephemeris table (its cubic would be extrapolated; not checked
+    when sp = 0, where the table is not read), 5 the orbit degenerated (p <= 0, or q <= Q_MIN: r = p/q
+    beyond 1000 p, an escape the angle K cannot follow). 4 and 5 stop at once instead of spending
+    max_steps on an escaping arc, whose K hardly advances.
     If record, accepted points are written to rec[k] = (s, y...) (real parts).
     """
     A, B, C, E3, E5 = _A, _B, _C, _E3, _E5
@@ -503,7 +504,7 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
     nacc = 0
     nrej = 0
     status = 0
-    nb = int(par[6])
+    use_table = int(par[6]) > 0 and sp != 0.0  # with the perturbations scaled to zero the table is not read
     t_lo = par[4]
     t_hi = par[4] + (eph.shape[1] - 1) * par[5]
     if record:
@@ -571,7 +572,7 @@ def integrate(y0, Kf, sp, par, eph, rtol, atol, h0, max_steps, record, rec):
                 rec[nacc, 0] = s
                 for i in range(n):
                     rec[nacc, 1 + i] = y[i].real
-            if nb > 0 and (y[I_T].real < t_lo or y[I_T].real > t_hi):
+            if use_table and (y[I_T].real < t_lo or y[I_T].real > t_hi):
                 status = 4
                 break
             if y[I_P].real <= 0.0 or 1.0 + y[I_EX].real * math.cos((Kf * s + y[I_LK]).real) + y[I_EY].real * math.sin((Kf * s + y[I_LK]).real) <= Q_MIN:

@@ -286,8 +286,8 @@ def _norms(f):
 def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", history=None, max_step=None, stall_factor=30.0):
     """Damped Newton on f(z, sp) = 0 (backtracking on |f|). Returns (z, converged, iterations, residual norm).
 
-    Converged: max |f| < tol, or no further decrease possible once max |f| < stall_factor * tol (the
-    integration noise floor of long legs)."""
+    Converged: max |f| < tol, or, once max |f| < stall_factor * tol (the integration noise floor of
+    long legs), no further decrease possible or a full step that no longer halves |f|."""
     z = np.asarray(z, dtype=float).copy()
     hist = history if history is not None else []
     f, J, _ = shooter.jacobian(z, sp)
@@ -319,9 +319,10 @@ def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", 
         if not accepted:
             # no decrease left: converged if that happens at the integration noise floor
             return z, mx < stall_factor * tol, it, nrm
+        stagnant = nt > 0.5 * nrm
         z, nrm, mx = zt, nt, mt
         hist.append(Step(stage, 1.0, it, nrm, mx, lam, tuple(z)))
-        if mx < tol:
+        if mx < tol or (stagnant and mx < stall_factor * tol):
             return z, True, it, nrm
         f, J, _ = shooter.jacobian(z, sp)
     return z, mx < tol, max_iter, nrm

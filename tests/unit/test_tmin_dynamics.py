@@ -133,6 +133,9 @@ def test_integration_stops_when_it_leaves_the_ephemeris_table():
     assert st == 4
     assert 99.75 < yf[D.I_T].real < 99.75 + 2.0  # stopped within a step of the table's end
     assert na < 1000
+    # with the perturbations scaled to zero the table is not read, and the arc may leave it
+    yf, na, nr, st = D.integrate(y, complex(40 * math.pi), 0j, par, eph, 1e-10, 1e-10, 1e-3, 100000, False, np.zeros((1, 19)))
+    assert st == 0 and yf[D.I_T].real > 99.75
     # the same arc inside the table integrates to the end
     yf, na, nr, st = D.integrate(y, complex(4 * math.pi), 1.0 + 0j, par, eph, 1e-10, 1e-10, 1e-3, 100000, False, np.zeros((1, 19)))
     assert st == 0 and yf[D.I_T].real < 99.75

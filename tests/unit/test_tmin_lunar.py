@@ -49,6 +49,20 @@ def test_geocentric_leg_of_the_first_example():
     assert max(abs(v) for v in g1.residual) < 1e-8
 
 
+def test_geocentric_leg_of_table2_at_0p7_from_scratch():
+    """Table 2, T* = 0.7 N: the paper's geocentric range is 21.13 rev. Solved from the spiral-formula guess
+    through the CLI (OM -> perturbations -> Tmin -> range for T*)."""
+    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.7", "--legs", "geocentric", "--json"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["converged"], data["message"]
+    assert data["revs_geocentric"] == pytest.approx(21.13, rel=5e-3)
+    # constant 0.7 N for the whole leg: the mass at EML1 follows from the duration alone
+    assert data["mass_at_eml1_kg"] == pytest.approx(1000.0 - 0.7 * data["duration_days"] * 86400 / (3500 * 9.80665), rel=1e-9)
+    assert 30.0 < data["duration_days"] < 50.0 and 0.0 <= data["nu0_deg"] < 360.0
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="the selenocentric leg's perturbation continuation folds at ~0.92 of the Earth's pull (see kust.tmin.lunar)")
 def test_first_example_against_the_paper():

@@ -107,3 +107,32 @@ def test_reversed_leg_gives_the_same_tmin(leg3d, sol3d):
     assert res.final_mass_kg == pytest.approx(sol3d.final_mass_kg, rel=1e-9)
     assert res.duration_s == pytest.approx(sol3d.duration_s, rel=1e-9)
     assert res.revs == pytest.approx(-sol3d.revs, rel=1e-12)
+
+
+class _NoisyLine:
+    """f(z) = z - 1 plus deterministic pseudo-random noise of amplitude `noise` (an integration noise floor)."""
+
+    def __init__(self, noise):
+        self.noise = noise
+        self.last_status = 0
+        self.jacobians = 0
+
+    def residual(self, z, sp=1.0):
+        z = np.asarray(z, dtype=float)
+        u = np.sin(z * 12.9898e3) * 43758.5453
+        return z - 1.0 + self.noise * (2.0 * (u - np.floor(u)) - 1.0)
+
+    def jacobian(self, z, sp=1.0, with_tau=False, dsp=0.0):
+        self.jacobians += 1
+        return self.residual(z), np.eye(len(z)), None
+
+
+def test_newton_stops_at_the_noise_floor_instead_of_iterating_on():
+    sh = _NoisyLine(noise=1e-9)  # below stall_factor * tol = 3e-9: accepted once steps stop halving |f|
+    z, ok, it, nrm = S.newton(sh, np.array([3.0, -2.0]), tol=1e-10, max_iter=25)
+    assert ok and it <= 3 and sh.jacobians <= 3  # iterating on to the backtracking failure took 6
+    assert np.max(np.abs(z - 1.0)) < 5e-9
+    # a floor above stall_factor * tol is not convergence
+    sh = _NoisyLine(noise=1e-7)
+    z, ok, it, nrm = S.newton(sh, np.array([3.0, -2.0]), tol=1e-10, max_iter=25)
+    assert not ok
