@@ -30,10 +30,21 @@ before reaching it:
   the range fixed the OM family stalls at gamma = 0.1484 of 0.15093; with the thrust fixed at T* =
   0.2 N and the range free, the Tmin family (20.10 rev at gamma = 0.13) folds at gamma = 0.14470
   (19.95 rev) and ends on its way back at a singular point, gamma = 0.143676 (20.06 rev).
-Along that family the start drifts outward (towards L1) for days before falling to the first
-periselene, and the first aposelene rises towards the neck: the solutions near L1 belong to another
-family, one that thrusts into the Moon's well from the start. ``solve_lunar`` returns status 3 with
-the geocentric leg solved.
+  At 0.5 N (8.16 rev at gamma = 0.13) it ends at 0.14297, at 0.7 N (5.66 rev) it folds at 0.14340,
+  and at 0.7 N to the elliptic orbit (2.69 rev) at 0.14308 (``benchmarks/tmin_selenocentric_family.py``):
+  the obstacle sits in the start region, whatever the range and the target, and does not move with
+  the integration tolerance (1e-9 -> 1e-12 at 0.7 N). It is not the ephemeris either: with the
+  Earth on a circular orbit about the Moon (start at the CR3BP L1 equilibrium, scaled) the 0.7 N
+  family folds at 0.14394; and the OM family (6 rev) folds at 0.14863. Where the
+  family ends after the fold (0.5 N: gamma = 0.142966) the augmented Jacobian [J, df/dgamma] is
+  rank-deficient by one (a branch-point signature); predictor steps along its two-dimensional null
+  space did not find another branch. Smoothing the Tmin control
+  (T A/sqrt(|A|^2 + eps^2), removing the direction flip where the primer nearly vanishes a day after
+  the start) moves the fold earlier (0.1397 at eps = 2e-5), not away; and the geocentric extremal
+  continued past EML1 leaves the Moon (it does not offer a path into the Moon's well).
+Along the family the start drifts outward (towards L1) for days before falling to the first
+periselene; the solutions from L1 itself belong to another family. ``solve_lunar`` returns status 3
+with the geocentric leg solved.
 """
 
 from __future__ import annotations
@@ -194,6 +205,29 @@ def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gam
     return S.LegSpec(mu=MU_MOON, x0=tuple(x0[:5]), xf=xf, L0=x0[5], Lf=x0[5] + dL, m0_kg=m0_kg, c_kms=prob.isp_s * G0 / 1000,
                      time_mode="free_tf", t0_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus, j2r2_km2=0.0,
                      du_km=x0[0], name="selenocentric")
+
+
+def selenocentric_start(eml, gamma):
+    """MEE (p km, e_x, e_y, i_x, i_y), shape (5, n), of the start -gamma r_M moving with -gamma v_M on the
+    Moon-Earth line (``selenocentric_leg(gamma=...)``) for an array of gamma, analytic in gamma (complex
+    gamma gives the complex-step derivative): the state is EML1's scaled by k = gamma/gamma1, so
+    h scales as k^2, p as k^4 and the eccentricity vector as k^3 (v x h)/mu - r/|r|; the plane and the
+    true longitude stay those of EML1."""
+    r1, v1 = np.asarray(eml.r_sel, dtype=float), np.asarray(eml.v_sel, dtype=float)
+    h1 = np.cross(r1, v1)
+    hn = np.linalg.norm(h1)
+    hh = h1 / hn
+    p1 = hn * hn / MU_MOON
+    den = 1.0 + hh[2]
+    ix, iy = -hh[1] / den, hh[0] / den
+    s2 = 1.0 + ix * ix + iy * iy
+    f = np.array([1.0 + ix * ix - iy * iy, 2.0 * ix * iy, -2.0 * iy]) / s2
+    g = np.array([2.0 * ix * iy, 1.0 - ix * ix + iy * iy, 2.0 * ix]) / s2
+    a = np.cross(v1, h1) / MU_MOON
+    rh = r1 / np.linalg.norm(r1)
+    k = np.atleast_1d(np.asarray(gamma)) / eml.gamma
+    one = np.ones_like(k)
+    return np.stack([k**4 * p1, k**3 * (a @ f) - rh @ f, k**3 * (a @ g) - rh @ g, ix * one, iy * one])
 
 
 def _prefix(hist, name):

@@ -141,14 +141,21 @@ class Problem:
 class Shooter:
     """Evaluates residuals and complex-step Jacobians of a Problem (keeps the scaled model)."""
 
-    def __init__(self, prob: Problem, param: str = "sp", sp_fixed: float = 1.0):
+    def __init__(self, prob: Problem, param: str = "sp", sp_fixed: float = 1.0, start_of=None):
         """param: what the continuation parameter of ``residual``/``jacobian`` is: "sp", the perturbation
-        scale; "thrust", the given thrust (scaled) of a fixed-thrust problem; or "range", the angular
-        range dL of a Tmin problem (about ``prob.anchor``). For the last two the perturbation scale is
-        sp_fixed."""
+        scale; "thrust", the given thrust (scaled) of a fixed-thrust problem; "range", the angular
+        range dL of a Tmin problem (about ``prob.anchor``); or "start", a parameter u of the initial
+        orbit, ``start_of(u)`` giving its (p km, e_x, e_y, i_x, i_y) as a (5, n) array for a complex
+        array u (analytic in u, for the complex-step derivative). For all but "sp" the perturbation
+        scale is sp_fixed."""
+        if param not in ("sp", "thrust", "range", "start"):
+            raise ValueError(f"param: expected 'sp', 'thrust', 'range' or 'start', got {param!r}")
+        if (param == "start") != (start_of is not None):
+            raise ValueError("start_of: needed exactly when param is 'start'")
         self.prob = prob
         self.param = param
         self.sp_fixed = sp_fixed
+        self.start_of = start_of
         self.sc = Scaled(prob.leg)
         self.par = self.sc.params(prob.mode)
         self.n_integrations = 0
@@ -207,6 +214,11 @@ class Shooter:
             sp = np.full(ncol, self.sp_fixed, dtype=complex)
         if self.param == "thrust":
             Y0[:, D.I_THR] = sp
+            sp = np.full(ncol, self.sp_fixed, dtype=complex)
+        if self.param == "start":
+            X = np.asarray(self.start_of(sp), dtype=complex)
+            Y0[:, 0] = X[0] / sc.du
+            Y0[:, 1:5] = X[1:5].T
             sp = np.full(ncol, self.sp_fixed, dtype=complex)
         Yf = np.zeros_like(Y0)
         H0 = np.zeros(ncol, dtype=complex)

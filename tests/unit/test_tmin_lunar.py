@@ -74,3 +74,22 @@ def test_first_example_against_the_paper():
     assert data["final_mass_kg"] == pytest.approx(917.113, abs=0.5)
     assert data["revs_geocentric"] == pytest.approx(74.09908, rel=5e-3)
     assert data["revs_selenocentric"] == pytest.approx(20.02767, rel=5e-3)
+
+
+def test_selenocentric_start_is_the_scaled_eml1_state_and_analytic():
+    from kust.tmin.equinoctial import cartesian_to_mee
+    from kust.tmin.model import MU_MOON
+
+    eml = LU.eml1_state()
+    for g in (0.09, 0.13, eml.gamma):
+        k = g / eml.gamma
+        ref = cartesian_to_mee(k * eml.r_sel, k * eml.v_sel, MU_MOON)
+        np.testing.assert_allclose(LU.selenocentric_start(eml, g)[:, 0], np.array(ref[:5], dtype=float), rtol=1e-12, atol=1e-14)
+        leg = LU.selenocentric_leg(LU.LunarProblem(), 2 * math.pi * 5, 930.0, eml, gamma=g)
+        np.testing.assert_allclose(LU.selenocentric_start(eml, g)[:, 0], leg.x0, rtol=1e-12, atol=1e-14)
+    # complex step through it equals a central difference
+    h = 1e-30
+    d_cs = LU.selenocentric_start(eml, 0.13 + 1j * h)[:, 0].imag / h
+    d_fd = (LU.selenocentric_start(eml, 0.13 + 1e-6)[:, 0] - LU.selenocentric_start(eml, 0.13 - 1e-6)[:, 0]) / 2e-6
+    np.testing.assert_allclose(d_cs, d_fd, rtol=1e-7, atol=1e-9)
+    assert abs(d_cs[0]) > 1e4  # p changes fast with gamma: the derivative is not trivially zero

@@ -109,6 +109,32 @@ def test_reversed_leg_gives_the_same_tmin(leg3d, sol3d):
     assert res.revs == pytest.approx(-sol3d.revs, rel=1e-12)
 
 
+
+def test_start_parameter_moves_the_initial_orbit_and_continues_the_family(leg3d, sol3d):
+    """param="start": the initial orbit as an analytic function of u (here p0 = 7000 u km). At u = 1 the
+    residual is the plain problem's; df/du by complex step equals a central difference; and the
+    family continues from u = 1 to u = 1.02 (p0 = 7140 km), where Newton on the plain problem agrees."""
+    def start_of(u):
+        u = np.atleast_1d(u)
+        one = np.ones_like(u)
+        return np.stack([7000.0 * u, 0.01 * one, 0.0 * one, 0.02 * one, 0.0 * one])
+
+    z = np.array(sol3d.z)
+    sh = S.Shooter(S.Problem(leg3d), param="start", start_of=start_of)
+    plain = S.Shooter(S.Problem(leg3d))
+    np.testing.assert_allclose(sh.residual(z, 1.0), plain.residual(z), rtol=0, atol=1e-14)
+    f, J, fu = sh.jacobian(z, 1.0, with_tau=True, dsp=1.0)
+    fd = (sh.residual(z, 1.0 + 1e-7) - sh.residual(z, 1.0 - 1e-7)) / 2e-7
+    np.testing.assert_allclose(fu, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd)))
+    assert np.max(np.abs(fu)) > 1e-3
+    z2, ok, n, msg = S.continuation(sh, z, sp0=1.0, sp1=1.02, tol=1e-10)
+    assert ok, msg
+    moved = dataclasses.replace(leg3d, x0=(7140.0, 0.01, 0.0, 0.02, 0.0), du_km=7000.0)
+    zn, ok, it, nrm = S.newton(S.Shooter(S.Problem(moved)), z2, tol=1e-10)
+    assert ok and it <= 1 and np.max(np.abs(zn - z2)) < 1e-7 * np.max(np.abs(z2))
+    with pytest.raises(ValueError, match="start_of"):
+        S.Shooter(S.Problem(leg3d), param="start")
+
 class _NoisyLine:
     """f(z) = z - 1 plus deterministic pseudo-random noise of amplitude `noise` (an integration noise floor)."""
 
