@@ -19,9 +19,17 @@ Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all 
 - angular-range guesses come from the circle-to-circle spiral formula at the orbits' semi-major axes,
   nothing from the seed's answers.
 
-Status: the geocentric leg converges (OM -> perturbations -> Tmin -> range for T*). The selenocentric
-leg does not yet. Every continuation path tried from a solvable problem to the real one turns back
-before reaching it:
+Status: the geocentric leg converges (OM -> perturbations -> Tmin -> range for T*) at every thrust of
+the seed. The selenocentric leg converges for Table 2 (the elliptic lunar orbit, 0.3-0.7 N): from EML1
+the OM problem, continued in the perturbations, reaches the full model for short ranges (up to ~5 rev),
+so ``solve_selenocentric`` falls back to ``SC_START_REVS`` and the outer problem then moves the range
+to T*. For the first example (the circular orbit, T* = 0.2 N, ~20 rev) it does not converge yet:
+- from EML1 to the circular orbit the OM continuation fails at 2.5-5 rev; at 1-2 rev OM solves but the
+  OM -> Tmin homotopy does not. From the elliptic solution at 6.25 rev the target blends to the
+  circular orbit (T_min 0.627 N), but the range continuation towards 0.2 N folds at 15.41 rev
+  (0.2551 N) and turns back on itself; blending the target at fixed 0.2 N from the elliptic solution
+  (9.58 rev) folds at 77% of the way (16.56 rev).
+Earlier paths, all of which turn back before reaching the real problem:
 - in the scale of the perturbations from the Keplerian problem, the OM family folds at ~0.92 of the
   Earth's pull (~0.84 for Tmin), for every range tried (18.5-22.5 rev), integrated forward or backward
   (``selenocentric_leg_reversed``); pseudo-arclength past the fold snakes back and forth between 0.16
@@ -249,6 +257,33 @@ def solve_leg_at_thrust(leg_at, dL0, thrust_n, anchor, sp=1.0, rtol=1e-11, log=N
     return r0, r1
 
 
+SC_START_REVS = (3.0, 4.0, 2.5, 5.0, 2.0, 6.0)
+"""Short selenocentric ranges (rev) tried, in this order, when the spiral-formula range does not solve:
+from EML1 the OM family, continued in the perturbations, reaches the full model only for short ranges
+(up to ~5 rev; see the module doc), and the outer problem then moves the range to T*."""
+
+
+def solve_selenocentric(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
+    """The selenocentric leg from EML1 with T_min = T*: first from the spiral-formula range dL_guess, then,
+    if that fails, from each of ``SC_START_REVS`` until one solves. Returns (tmin result, fixed-thrust
+    result or None) of the last attempt; every attempt's steps go to ``history``."""
+    eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
+    hist = history if history is not None else []
+
+    def leg_at(dL):
+        return selenocentric_leg(prob, dL, m_l1_kg, eml)
+
+    s0 = s1 = None
+    for dL in (dL_guess, *(2 * math.pi * r for r in SC_START_REVS)):
+        s0, s1 = solve_leg_at_thrust(leg_at, dL, prob.thrust_n, "initial", rtol=prob.rtol, log=log)
+        hist += _prefix(s0.history, "selenocentric")
+        if s1 is not None:
+            hist += _prefix(s1.history, "selenocentric")
+            if s1.success:
+                break
+    return s0, s1
+
+
 def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
     """The two legs and the outer problem; a pure function of ``prob``."""
     eml = eml1_state(prob.epoch_utc, prob.time_scale)
@@ -270,10 +305,7 @@ def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
     nu0 = math.degrees((L0 - math.atan2(x0[2], x0[1])) % (2 * math.pi))
     m_l1 = g1.final_mass_kg
     dL_sc = spiral_range_guess(MU_MOON, eml.selenocentric["a"], at, m_l1, prob.thrust_n)
-    s0, s1 = solve_leg_at_thrust(lambda dL: selenocentric_leg(prob, dL, m_l1, eml), dL_sc, prob.thrust_n, "initial", rtol=prob.rtol, log=log)
-    hist += _prefix(s0.history, "selenocentric")
-    if s1 is not None:
-        hist += _prefix(s1.history, "selenocentric")
+    s0, s1 = solve_selenocentric(prob, m_l1, dL_sc, eml, log=log, history=hist)
     Lf = eml.mee_sel[5] + abs(s1.dL if s1 is not None else s0.dL)
     lp_t = math.atan2(xt[2], xt[1]) if math.hypot(xt[1], xt[2]) > 0 else math.atan2(xt[4], xt[3])
     nuf = math.degrees((Lf - lp_t) % (2 * math.pi))

@@ -49,22 +49,25 @@ def test_geocentric_leg_of_the_first_example():
     assert max(abs(v) for v in g1.residual) < 1e-8
 
 
-def test_geocentric_leg_of_table2_at_0p7_from_scratch():
-    """Table 2, T* = 0.7 N: the paper's geocentric range is 21.13 rev. Solved from the spiral-formula guess
-    through the CLI (OM -> perturbations -> Tmin -> range for T*)."""
-    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.7", "--legs", "geocentric", "--json"],
-                         capture_output=True, text=True, timeout=600)
+def test_table2_example_at_0p7_to_the_elliptic_orbit_end_to_end():
+    """Table 2, T* = 0.7 N to the elliptic lunar orbit (orientation assumed: i 35, RAAN 10, argp 0 deg), both
+    legs and the outer problem from scratch through the CLI. The geocentric range is the paper's 21.13 rev
+    within 0.5 %; the selenocentric one depends on the orientation the paper omits (2.774 rev there)."""
+    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.7", "--target", "elliptic", "--json"],
+                         capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
-    assert data["converged"], data["message"]
+    assert data["converged"], data
     assert data["revs_geocentric"] == pytest.approx(21.13, rel=5e-3)
-    # constant 0.7 N for the whole leg: the mass at EML1 follows from the duration alone
-    assert data["mass_at_eml1_kg"] == pytest.approx(1000.0 - 0.7 * data["duration_days"] * 86400 / (3500 * 9.80665), rel=1e-9)
-    assert 30.0 < data["duration_days"] < 50.0 and 0.0 <= data["nu0_deg"] < 360.0
+    assert data["revs_selenocentric"] == pytest.approx(2.774, rel=0.1)
+    # constant 0.7 N on both legs: the final mass follows from the total duration alone
+    assert data["final_mass_kg"] == pytest.approx(1000.0 - 0.7 * data["duration_days"] * 86400 / (3500 * 9.80665), rel=1e-9)
+    assert data["duration_days"] == pytest.approx(46.903, rel=0.1)
+    assert 0.0 <= data["nu0_deg"] < 360.0 and 0.0 <= data["nuf_deg"] < 360.0
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the selenocentric leg's perturbation continuation folds at ~0.92 of the Earth's pull (see kust.tmin.lunar)")
+@pytest.mark.xfail(strict=True, reason="to the circular lunar orbit every selenocentric family tried folds before T* = 0.2 N (see kust.tmin.lunar)")
 def test_first_example_against_the_paper():
     out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.2", "--json"], capture_output=True, text=True)
     data = json.loads(out.stdout)
