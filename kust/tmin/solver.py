@@ -299,7 +299,7 @@ def newton(shooter: Shooter, z, sp=1.0, tol=1e-10, max_iter=25, stage="newton", 
     """Damped Newton on f(z, sp) = 0 (backtracking on |f|). Returns (z, converged, iterations, residual norm).
 
     Converged: max |f| < tol, or, once max |f| < stall_factor * tol (the integration noise floor of
-    long legs), no further decrease possible or a full step that no longer halves |f|."""
+    long legs), no further decrease possible or an accepted step that no longer halves |f|."""
     z = np.asarray(z, dtype=float).copy()
     hist = history if history is not None else []
     f, J, _ = shooter.jacobian(z, sp)
