@@ -27,8 +27,9 @@ to T*. For the first example (the circular orbit, T* = 0.2 N, ~20 rev) it does n
 - from EML1 to the circular orbit the OM continuation fails at 2.5-5 rev; at 1-2 rev OM solves but the
   OM -> Tmin homotopy does not. From the elliptic solution at 6.25 rev the target blends to the
   circular orbit (T_min 0.627 N), but the range continuation towards 0.2 N folds at 15.41 rev
-  (0.2551 N) and turns back on itself; blending the target at fixed 0.2 N from the elliptic solution
-  (9.58 rev) folds at 77% of the way (16.56 rev).
+  (0.2549 N) and turns back on itself (no corrected point beyond 15.4105 rev along the null space of
+  the augmented Jacobian there: a plain fold, so T_min >= 0.2549 N on this family); blending the
+  target at fixed 0.2 N from the elliptic solution (9.58 rev) folds at 77% of the way (16.56 rev).
 Earlier paths, all of which turn back before reaching the real problem:
 - in the scale of the perturbations from the Keplerian problem, the OM family folds at ~0.92 of the
   Earth's pull (~0.84 for Tmin), for every range tried (18.5-22.5 rev), integrated forward or backward
