@@ -209,19 +209,29 @@ def accel_jacobian(rv, tv, par, eph):
 # MEE geometry
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def rtn_basis(ix, iy, cl, sl, s2, xi):
+    """Radial, transversal and normal unit vectors (Cartesian components) of the orbit with
+    inclination elements (i_x, i_y) at true longitude L (cl = cos L, sl = sin L), s2 = 1 + i_x^2 + i_y^2,
+    xi = i_x sin L - i_y cos L: (er0, er1, er2, et0, et1, et2, en0, en1, en2)."""
+    a2 = ix * ix - iy * iy
+    hk2 = 2.0 * ix * iy
+    return ((cl + a2 * cl + hk2 * sl) / s2, (sl - a2 * sl + hk2 * cl) / s2, 2.0 * xi / s2,
+            (-sl - a2 * sl + hk2 * cl) / s2, (cl - a2 * cl - hk2 * sl) / s2, 2.0 * (ix * cl + iy * sl) / s2,
+            2.0 * iy / s2, -2.0 * ix / s2, (2.0 - s2) / s2)
+
+
 @njit(cache=True, error_model="numpy")
 def mee_position(p, ex, ey, ix, iy, L):
-    """Cartesian position from MEE (Walker-Ireland-Owens)."""
+    """Cartesian position from MEE (Walker-Ireland-Owens): r = (p/q) e_r."""
     cl = cmath.cos(L)
     sl = cmath.sin(L)
-    a2 = ix * ix - iy * iy
-    s2 = 1.0 + ix * ix + iy * iy
-    hk2 = 2.0 * ix * iy
-    rs = p / (1.0 + ex * cl + ey * sl) / s2
+    er0, er1, er2, _, _, _, _, _, _ = rtn_basis(ix, iy, cl, sl, 1.0 + ix * ix + iy * iy, ix * sl - iy * cl)
+    rn = p / (1.0 + ex * cl + ey * sl)
     r = np.empty(3, dtype=np.complex128)
-    r[0] = rs * (cl + a2 * cl + hk2 * sl)
-    r[1] = rs * (sl - a2 * sl + hk2 * cl)
-    r[2] = rs * 2.0 * (ix * sl - iy * cl)
+    r[0] = rn * er0
+    r[1] = rn * er1
+    r[2] = rn * er2
     return r
 
 
@@ -266,15 +276,7 @@ def ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd):
         An1 = An
     a2 = ix * ix - iy * iy
     hk2 = 2.0 * ix * iy
-    er0 = (cl + a2 * cl + hk2 * sl) / s2
-    er1 = (sl - a2 * sl + hk2 * cl) / s2
-    er2 = 2.0 * xi / s2
-    et0 = (-sl - a2 * sl + hk2 * cl) / s2
-    et1 = (cl - a2 * cl - hk2 * sl) / s2
-    et2 = 2.0 * (ix * cl + iy * sl) / s2
-    en0 = 2.0 * iy / s2
-    en1 = -2.0 * ix / s2
-    en2 = (2.0 - s2) / s2
+    er0, er1, er2, et0, et1, et2, en0, en1, en2 = rtn_basis(ix, iy, cl, sl, s2, xi)
     r = p / q
     ac0 = sp * a0[0]
     ac1 = sp * a0[1]
@@ -403,17 +405,7 @@ def rhs(y, K, sp, par, eph, out):
     Ar = q * (sl * pex - cl * pey)
     An = xi * (-ey * pex + ex * pey + plk) + 0.5 * s2 * (cl * pix + sl * piy)
     # perturbation in RTN
-    a2 = ix * ix - iy * iy
-    hk2 = 2.0 * ix * iy
-    er0 = (cl + a2 * cl + hk2 * sl) / s2
-    er1 = (sl - a2 * sl + hk2 * cl) / s2
-    er2 = 2.0 * xi / s2
-    et0 = (-sl - a2 * sl + hk2 * cl) / s2
-    et1 = (cl - a2 * cl - hk2 * sl) / s2
-    et2 = 2.0 * (ix * cl + iy * sl) / s2
-    en0 = 2.0 * iy / s2
-    en1 = -2.0 * ix / s2
-    en2 = (2.0 - s2) / s2
+    er0, er1, er2, et0, et1, et2, en0, en1, en2 = rtn_basis(ix, iy, cl, sl, s2, xi)
     apr = sp * (er0 * a0[0] + er1 * a0[1] + er2 * a0[2])
     apt = sp * (et0 * a0[0] + et1 * a0[1] + et2 * a0[2])
     apn = sp * (en0 * a0[0] + en1 * a0[1] + en2 * a0[2])
