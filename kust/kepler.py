@@ -192,6 +192,21 @@ def _lagrange_g(r0n, sigma0, u1, u2, u3, sqmu_dt, sqmu):
 
 
 @njit(cache=True)
+def _fg_step(r0, v0, r0n, sigma0, u0, u1, u2, u3, sqmu_dt, sqmu, r, v):
+    """Lagrange coefficients from the universal functions; writes r = f r0 + g v0, v = fd r0 + gd v0 and
+    returns (|r|, f, g, fd, gd)."""
+    rn = r0n * u0 + sigma0 * u1 + u2
+    f = 1.0 - u2 / r0n
+    g = _lagrange_g(r0n, sigma0, u1, u2, u3, sqmu_dt, sqmu)
+    fd = -sqmu * u1 / (rn * r0n)
+    gd = 1.0 - u2 / rn
+    for j in range(3):
+        r[j] = f * r0[j] + g * v0[j]
+        v[j] = fd * r0[j] + gd * v0[j]
+    return rn, f, g, fd, gd
+
+
+@njit(cache=True)
 def _prepare(r0, v0, dt, mu):
     """Scalars of one propagation; returns (ok, r0n, sigma0, alpha, reduced sqrt(mu) dt, full sqrt(mu) dt,
     number of whole periods removed, chi per period)."""
@@ -237,14 +252,7 @@ def _propagate_one(r0, v0, dt, mu, r, v):
         return KEPLER_NOT_CONVERGED, it
     sqmu = math.sqrt(mu)
     u0, u1, u2, u3, _, _ = _universal(chi, alpha)
-    rn = r0n * u0 + sigma0 * u1 + u2
-    f = 1.0 - u2 / r0n
-    g = _lagrange_g(r0n, sigma0, u1, u2, u3, sqmu_dtr, sqmu)
-    fd = -sqmu * u1 / (rn * r0n)
-    gd = 1.0 - u2 / rn
-    for j in range(3):
-        r[j] = f * r0[j] + g * v0[j]
-        v[j] = fd * r0[j] + gd * v0[j]
+    _fg_step(r0, v0, r0n, sigma0, u0, u1, u2, u3, sqmu_dtr, sqmu, r, v)
     return KEPLER_OK, it
 
 
@@ -283,14 +291,7 @@ def _propagate_stm_one(r0, v0, dt, mu, r, v, phi):
     chi += kper * chi_period  # unreduced anomaly: keeps the secular terms of the STM
     sqmu = math.sqrt(mu)
     u0, u1, u2, u3, u4, u5 = _universal(chi, alpha)
-    rn = r0n * u0 + sigma0 * u1 + u2
-    f = 1.0 - u2 / r0n
-    g = _lagrange_g(r0n, sigma0, u1, u2, u3, sqmu_dtfull, sqmu)
-    fd = -sqmu * u1 / (rn * r0n)
-    gd = 1.0 - u2 / rn
-    for j in range(3):
-        r[j] = f * r0[j] + g * v0[j]
-        v[j] = fd * r0[j] + gd * v0[j]
+    rn, f, g, fd, gd = _fg_step(r0, v0, r0n, sigma0, u0, u1, u2, u3, sqmu_dtfull, sqmu, r, v)
     # partial derivatives of U_n with respect to alpha at fixed chi: (n U_{n+2} - chi U_{n+1}) / 2
     u0a = -0.5 * chi * u1
     u1a = 0.5 * (u3 - chi * u2)
