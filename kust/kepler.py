@@ -406,27 +406,28 @@ def _own(a, shape):
     return out
 
 
-def _as_states(r, v, dt):
-    r = np.asarray(r, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    dt = np.asarray(dt, dtype=np.float64)
-    if r.ndim not in (1, 2) or r.shape[-1] != 3:
-        raise ValueError(f"expected r of shape (n, 3) or (3,), got {r.shape}")
-    if v.ndim not in (1, 2) or v.shape[-1] != 3:
-        raise ValueError(f"expected v of shape (n, 3) or (3,), got {v.shape}")
-    if dt.ndim > 1:
-        raise ValueError(f"expected dt scalar or of shape (n,), got {dt.shape}")
-    n_r = r.shape[0] if r.ndim == 2 else 1
-    n_v = v.shape[0] if v.ndim == 2 else 1
-    n_t = dt.shape[0] if dt.ndim == 1 else 1
-    sizes = {n for n in (n_r, n_v, n_t) if n != 1}
+def _as_batch(a, b, s, names):
+    """Two vector arguments ((n, 3) or (3,)) and one scalar argument ((n,) or scalar), named ``names``,
+    broadcast to a common n and made kernel-ready with ``_own``; errors name the argument."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    s = np.asarray(s, dtype=np.float64)
+    for name, x in zip(names[:2], (a, b)):
+        if x.ndim not in (1, 2) or x.shape[-1] != 3:
+            raise ValueError(f"expected {name} of shape (n, 3) or (3,), got {x.shape}")
+    if s.ndim > 1:
+        raise ValueError(f"expected {names[2]} scalar or of shape (n,), got {s.shape}")
+    ns = (a.shape[0] if a.ndim == 2 else 1, b.shape[0] if b.ndim == 2 else 1, s.shape[0] if s.ndim == 1 else 1)
+    sizes = {k for k in ns if k != 1}
     if len(sizes) > 1:
-        raise ValueError(f"expected r, v, dt with a common n (or 1), got r {r.shape}, v {v.shape}, dt {dt.shape}")
+        raise ValueError(f"expected {', '.join(names)} with a common n (or 1), got "
+                         f"{names[0]} {a.shape}, {names[1]} {b.shape}, {names[2]} {s.shape}")
     n = sizes.pop() if sizes else 1
-    r = _own(r.reshape(-1, 3), (n, 3))
-    v = _own(v.reshape(-1, 3), (n, 3))
-    dt = _own(dt.reshape(-1), (n,))
-    return r, v, dt
+    return _own(a.reshape(-1, 3), (n, 3)), _own(b.reshape(-1, 3), (n, 3)), _own(s.reshape(-1), (n,))
+
+
+def _as_states(r, v, dt):
+    return _as_batch(r, v, dt, ("r", "v", "dt"))
 
 
 def _check_mu(mu):

@@ -34,7 +34,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit, prange
 
-from .kepler import _own  # the shared wrapper-side array normaliser
+from .kepler import _as_batch  # the shared wrapper-side array normaliser
 
 OK = 0
 NO_SOLUTION = 1
@@ -378,23 +378,7 @@ class LambertResult:
 
 
 def _as_problems(r1, r2, tof):
-    r1 = np.asarray(r1, dtype=np.float64)
-    r2 = np.asarray(r2, dtype=np.float64)
-    tof = np.asarray(tof, dtype=np.float64)
-    for name, r in (("r1", r1), ("r2", r2)):
-        if r.ndim not in (1, 2) or r.shape[-1] != 3:
-            raise ValueError(f"expected {name} of shape (n, 3) or (3,), got {r.shape}")
-    if tof.ndim > 1:
-        raise ValueError(f"expected tof scalar or of shape (n,), got {tof.shape}")
-    ns = [r1.shape[0] if r1.ndim == 2 else 1, r2.shape[0] if r2.ndim == 2 else 1, tof.shape[0] if tof.ndim == 1 else 1]
-    sizes = {k for k in ns if k != 1}
-    if len(sizes) > 1:
-        raise ValueError(f"expected r1, r2, tof with a common n (or 1), got r1 {r1.shape}, r2 {r2.shape}, tof {tof.shape}")
-    n = sizes.pop() if sizes else 1
-    r1 = _own(r1.reshape(-1, 3), (n, 3))
-    r2 = _own(r2.reshape(-1, 3), (n, 3))
-    tof = _own(tof.reshape(-1), (n,))
-    return r1, r2, tof
+    return _as_batch(r1, r2, tof, ("r1", "r2", "tof"))
 
 
 @lru_cache(maxsize=64)
