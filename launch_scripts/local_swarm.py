@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 import messages as M
-from nodes.runtime import free_port, session_config
+from nodes.runtime import close_session, free_port, session_config
 
 
 class SwarmError(RuntimeError):
@@ -314,13 +314,7 @@ class LocalSwarm:
         self._terminate([self.coordinator_id])
         if self.recorder_id in self.children:
             self._terminate([self.recorder_id])
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        if self.session is not None:
-            self.session.close()
+        close_session(self.session, self._decls)
         for c in self.children.values():
             if c.reader is not None:
                 c.reader.join(timeout=5)

@@ -144,6 +144,20 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def close_session(session, declarations=()) -> list:
+    """Undeclare every declaration (token, subscriber, queryable, publisher), then close the session
+    (if any). A declaration that fails to undeclare does not stop the others; the errors are returned."""
+    errors = []
+    for d in declarations:
+        try:
+            d.undeclare()
+        except Exception as exc:
+            errors.append(exc)
+    if session is not None:
+        session.close()
+    return errors
+
+
 def open_session(cfg: NodeConfig) -> zenoh.Session:
     zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
     return zenoh.open(zenoh_config(cfg))
@@ -412,16 +426,9 @@ class Node:
             self._hb_thread.join(timeout=5)
             self.state, self.current_task = "stopped", ""
             self.heartbeat()
-        try:
-            if self._token is not None:
-                self._token.undeclare()
-            for d in self._decls:
-                d.undeclare()
-            for p in self._pubs.values():
-                p.undeclare()
-        except Exception as exc:
+        decls = ([self._token] if self._token is not None else []) + list(self._decls) + list(self._pubs.values())
+        for exc in close_session(self.session, decls):
             self.log.debug("undeclare: %s", exc)
-        self.session.close()
 
     def __enter__(self):
         return self

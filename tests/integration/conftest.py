@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 import messages as M
-from nodes.runtime import free_port, session_config  # noqa: F401 (free_port is used by the tests)
+from nodes.runtime import close_session, free_port, session_config  # noqa: F401 (free_port is used by the tests)
 
 
 def zconf(mode: str, connect=(), listen=()) -> zenoh.Config:
@@ -183,13 +183,7 @@ class Harness:
     def close(self):
         for p in self.procs:
             p.stop()
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        if self.session is not None:
-            self.session.close()
+        close_session(self.session, self._decls)
 
 
 @pytest.fixture
