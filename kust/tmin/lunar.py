@@ -219,24 +219,14 @@ def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gam
 def selenocentric_start(eml, gamma):
     """MEE (p km, e_x, e_y, i_x, i_y), shape (5, n), of the start -gamma r_M moving with -gamma v_M on the
     Moon-Earth line (``selenocentric_leg(gamma=...)``) for an array of gamma, analytic in gamma (complex
-    gamma gives the complex-step derivative): the state is EML1's scaled by k = gamma/gamma1, so
-    h scales as k^2, p as k^4 and the eccentricity vector as k^3 (v x h)/mu - r/|r|; the plane and the
-    true longitude stay those of EML1."""
-    r1, v1 = np.asarray(eml.r_sel, dtype=float), np.asarray(eml.v_sel, dtype=float)
-    h1 = np.cross(r1, v1)
-    hn = np.linalg.norm(h1)
-    hh = h1 / hn
-    p1 = hn * hn / MU_MOON
-    den = 1.0 + hh[2]
-    ix, iy = -hh[1] / den, hh[0] / den
-    s2 = 1.0 + ix * ix + iy * iy
-    f = np.array([1.0 + ix * ix - iy * iy, 2.0 * ix * iy, -2.0 * iy]) / s2
-    g = np.array([2.0 * ix * iy, 1.0 - ix * ix + iy * iy, 2.0 * ix]) / s2
-    a = np.cross(v1, h1) / MU_MOON
-    rh = r1 / np.linalg.norm(r1)
+    gamma gives the complex-step derivative): the state is EML1's scaled by k = gamma/gamma1, so h scales
+    as k^2, p as k^4 and the eccentricity vector (v x h)/mu - r/|r| as k^3 (v x h)/mu - (cos L, sin L) in
+    the equinoctial frame; the plane and the true longitude L stay those of EML1."""
+    p1, ex1, ey1, ix, iy, L = (float(x) for x in cartesian_to_mee(eml.r_sel, eml.v_sel, MU_MOON))
     k = np.atleast_1d(np.asarray(gamma)) / eml.gamma
     one = np.ones_like(k)
-    return np.stack([k**4 * p1, k**3 * (a @ f) - rh @ f, k**3 * (a @ g) - rh @ g, ix * one, iy * one])
+    cl, sl = math.cos(L), math.sin(L)
+    return np.stack([k**4 * p1, k**3 * (ex1 + cl) - cl, k**3 * (ey1 + sl) - sl, ix * one, iy * one])
 
 
 def _prefix(hist, name):
