@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import dynamics as D
 from . import ephemeris
 from . import solver as S
 from .eml1 import eml1_state
@@ -96,6 +97,11 @@ class LunarResult:
     nu0_deg: float
     nuf_deg: float
     history: tuple = field(repr=False, default=())
+    arrival: str | None = None
+    """How the selenocentric arrival epoch was fixed: "free" (p_t(Kf) = 0, the seed's condition) or "knee"
+    (p_t(Kf) has no root on the family: the inflection of T_min(t_f), where |p_t(Kf)| is smallest)."""
+    arrival_pt: float = float("nan")
+    """p_t(Kf) of the selenocentric leg (scaled units; 0 for "free")."""
 
     @property
     def success(self):
@@ -118,6 +124,7 @@ class LunarResult:
             "nu0_deg": val(self.nu0_deg) if g else None,
             "nuf_deg": val(self.nuf_deg) if s else None,
             "converged": self.success,
+            "arrival_condition": self.arrival if s else None,
         }
 
     def geocentric_summary(self):
@@ -229,6 +236,116 @@ def selenocentric_start(eml, gamma):
     return np.stack([k**4 * p1, k**3 * (ex1 + cl) - cl, k**3 * (ey1 + sl) - sl, ix * one, iy * one])
 
 
+def _plane_normal(x):
+    """Unit normal of the orbit plane of MEE (p, e_x, e_y, i_x, i_y) (i_x + i i_y = tan(i/2) e^(i RAAN))."""
+    ix, iy = float(x[3]), float(x[4])
+    inc, raan = 2.0 * math.atan(math.hypot(ix, iy)), math.atan2(iy, ix)
+    return np.array([math.sin(raan) * math.sin(inc), -math.cos(raan) * math.sin(inc), math.cos(inc)])
+
+
+def transfer_time_guess(mu, a0, af, di_rad, m0, thrust_n, c_kms):
+    """Duration (s) of a constant-thrust transfer between circular orbits of radii a0, af whose planes are
+    di apart: Edelbaum's dv = sqrt(v0^2 + vf^2 - 2 v0 vf cos(pi di / 2)) and the rocket equation."""
+    v0, vf = math.sqrt(mu / a0), math.sqrt(mu / af)
+    dv = math.sqrt(max(v0 * v0 + vf * vf - 2 * v0 * vf * math.cos(0.5 * math.pi * di_rad), 0.0))
+    return m0 * c_kms * 1000.0 / thrust_n * (1.0 - math.exp(-dv / c_kms))
+
+
+SC_TIME_FACTORS = (1.0, 1.1, 1.2, 1.05, 1.3)
+"""Multiples of the Edelbaum duration tried, in this order, as the fixed arrival epoch of stage 1 of
+``solve_selenocentric_timed`` (the OM -> Tmin homotopy from EML1 does not converge from every epoch:
+at 0.2 N to the circular orbit it fails at 0.95 and 1.0 and converges at 1.05 and 1.1)."""
+SC_KNEE_ITER = 8
+"""Secant steps on T_min at the knee as a function of the range (``solve_selenocentric_timed``)."""
+
+
+def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
+    """The selenocentric leg from EML1 reached through the arrival epoch held fixed first.
+
+    1. Tmin with both epochs fixed at the spiral-formula range and the Edelbaum duration
+       (``transfer_time_guess``): from EML1 this converges where the free-arrival OM problem does not
+       (the free arrival time lets the extremals linger near L1, where the continuation folds);
+    2. ``solver.release_arrival_time``: the arrival epoch is moved to where p_t(Kf) = 0 ("free": then the
+       outer problem in the range, ``solve_range_for_thrust``), or, where T_min(t_f) has no stationary
+       point before its inflection, to that inflection ("knee": then the range for T* at that epoch and
+       the knee again, alternately, until the knee stays within ``SC_KNEE_TOL_S``).
+    Returns (tmin result of stage 1, result with T = T* or None, kind, p_t(Kf) scaled)."""
+    from dataclasses import replace
+
+    eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
+    hist = history if history is not None else []
+    c = prob.isp_s * G0 / 1000
+    xt, at = target_orbit_mee(prob)
+    di = math.acos(max(-1.0, min(1.0, float(np.dot(_plane_normal(eml.mee_sel), _plane_normal(xt))))))
+    tf = transfer_time_guess(MU_MOON, eml.selenocentric["a"], at, di, m_l1_kg, prob.thrust_n, c)
+
+    def timed(dL, tf_s):
+        return replace(selenocentric_leg(prob, dL, m_l1_kg, eml), time_mode="fixed", tf_s=tf_s)
+
+    tf0 = tf
+    for fac in SC_TIME_FACTORS:
+        tf = fac * tf0
+        r0 = S.solve_tmin(timed(dL_guess, tf), rtol=prob.rtol)
+        hist += _prefix(r0.history, "selenocentric/timed")
+        if log:
+            log(f"selenocentric, arrival fixed at {tf / DAY:.3f} d: T_min({dL_guess / (2 * math.pi):.4f} rev) = {r0.thrust_n:.6f} N [{r0.message}]")
+        if r0.success:
+            break
+    if not r0.success:
+        return r0, None, None, float("nan")
+    steps = []
+
+    def knee(dL, tf, z, nearest=False):
+        z, tf_new, kind, pt, msg, _ = S.release_arrival_time(timed(dL, tf), z, rtol=prob.rtol, history=steps, nearest=nearest)
+        hist.extend(_prefix(steps, "selenocentric/arrival time"))
+        steps.clear()
+        if log:
+            log(f"selenocentric, {dL / (2 * math.pi):.5f} rev: arrival {kind or 'not found'} at {tf_new / DAY:.4f} d (p_t = {pt:.3g}) [{msg}]")
+        return z, tf_new, kind, pt
+
+    def fixed_thrust_free(dL, z):
+        r1 = S.solve_range_for_thrust(selenocentric_leg(prob, dL, m_l1_kg, eml), prob.thrust_n, z, anchor="initial", rtol=prob.rtol)
+        hist.extend(_prefix(r1.history, "selenocentric/range"))
+        return r0, r1, "free", 0.0
+
+    dL = dL_guess
+    z, tf, kind, pt = knee(dL, tf, np.array(r0.z))
+    if kind is None:
+        return r0, None, None, pt
+    if kind == "free":
+        return fixed_thrust_free(dL, z)
+    # secant on T_knee(dL) = T* (T dL ~ const for the first step), the range moved at the fixed epoch of
+    # the last knee and the knee then found again
+    fu = S.Scaled(timed(dL, tf)).fu_n
+    Tt = prob.thrust_n / fu
+    pts = [(dL, z[7])]
+    for _ in range(SC_KNEE_ITER):
+        (d1, T1) = pts[-1]
+        if abs(T1 - Tt) < 1e-4 * Tt:
+            break
+        dn = d1 * T1 / Tt if len(pts) == 1 else d1 + (Tt - T1) * (d1 - pts[-2][0]) / (T1 - pts[-2][1])
+        sh = S.Shooter(S.Problem(timed(d1, tf), mode=D.MODE_TMIN, rtol=S.RTOL_PATH, atol=S.RTOL_PATH, anchor="initial"), param="range")
+        zc, conv, _, msg = S.continuation(sh, z, sp0=d1, sp1=dn, stage="range/continuation", history=steps, tol=S.TOL_PATH, dtau0=0.25)
+        hist.extend(_prefix(steps, "selenocentric/range"))
+        steps.clear()
+        if not conv:
+            return r0, None, None, pt
+        z, tf, kind, pt = knee(dn, tf, zc, nearest=True)
+        if kind is None:
+            return r0, None, None, pt
+        if kind == "free":
+            return fixed_thrust_free(dn, z)
+        pts.append((dn, z[7]))
+    dL = pts[-1][0]
+    r1 = S.solve_range_for_thrust(timed(dL, tf), prob.thrust_n, z, anchor="initial", rtol=prob.rtol, max_step_rev=0.05)
+    hist += _prefix(r1.history, "selenocentric/range")
+    if log:
+        log(f"selenocentric, arrival at the knee, {tf / DAY:.4f} d: range for {prob.thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
+    if not r1.success:
+        return r0, r1, None, pt
+    return r0, r1, "knee", float(S.Shooter(S.Problem(timed(r1.dL, tf))).final_state(r1.z)[D.I_PT])
+
+
 def _prefix(hist, name):
     return [S.Step(f"{name}:{h.stage}", h.tau, h.iteration, h.residual_norm, h.residual_max, h.step, h.unknowns) for h in hist]
 
@@ -255,24 +372,28 @@ from EML1 the OM family, continued in the perturbations, reaches the full model 
 
 
 def solve_selenocentric(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
-    """The selenocentric leg from EML1 with T_min = T*: first from the spiral-formula range dL_guess, then,
-    if that fails, from each of ``SC_START_REVS`` until one solves. Returns (tmin result, fixed-thrust
-    result or None) of the last attempt; every attempt's steps go to ``history``."""
+    """The selenocentric leg from EML1 with T_min = T*: first through the fixed arrival epoch
+    (``solve_selenocentric_timed``), then, if that fails, with the arrival free from the spiral-formula
+    range dL_guess and from each of ``SC_START_REVS`` until one solves. Returns (tmin result, fixed-thrust
+    result or None, arrival condition "free"/"knee"/None, p_t(Kf) scaled) of the last attempt; every
+    attempt's steps go to ``history``."""
     eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
     hist = history if history is not None else []
+    s0, s1, kind, pt = solve_selenocentric_timed(prob, m_l1_kg, dL_guess, eml, log=log, history=hist)
+    if s1 is not None and s1.success:
+        return s0, s1, kind, pt
 
     def leg_at(dL):
         return selenocentric_leg(prob, dL, m_l1_kg, eml)
 
-    s0 = s1 = None
     for dL in (dL_guess, *(2 * math.pi * r for r in SC_START_REVS)):
         s0, s1 = solve_leg_at_thrust(leg_at, dL, prob.thrust_n, "initial", rtol=prob.rtol, log=log)
         hist += _prefix(s0.history, "selenocentric")
         if s1 is not None:
             hist += _prefix(s1.history, "selenocentric")
             if s1.success:
-                break
-    return s0, s1
+                return s0, s1, "free", float(S.Shooter(S.Problem(leg_at(s1.dL))).final_state(s1.z)[D.I_PT])
+    return s0, s1, None, float("nan")
 
 
 def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
@@ -296,13 +417,13 @@ def solve_lunar(prob: LunarProblem, log=None) -> LunarResult:
     nu0 = math.degrees((L0 - math.atan2(x0[2], x0[1])) % (2 * math.pi))
     m_l1 = g1.final_mass_kg
     dL_sc = spiral_range_guess(MU_MOON, eml.selenocentric["a"], at, m_l1, prob.thrust_n)
-    s0, s1 = solve_selenocentric(prob, m_l1, dL_sc, eml, log=log, history=hist)
+    s0, s1, arrival, pt = solve_selenocentric(prob, m_l1, dL_sc, eml, log=log, history=hist)
     Lf = eml.mee_sel[5] + abs(s1.dL if s1 is not None else s0.dL)
     lp_t = math.atan2(xt[2], xt[1]) if math.hypot(xt[1], xt[2]) > 0 else math.atan2(xt[4], xt[3])
     nuf = math.degrees((Lf - lp_t) % (2 * math.pi))
     if s1 is None or not s1.success:
         return LunarResult(3, "selenocentric leg: " + (s1.message if s1 else s0.message), prob, g1, s1 or s0, nu0, nuf, tuple(hist))
-    return LunarResult(0, "converged", prob, g1, s1, nu0, nuf, tuple(hist))
+    return LunarResult(0, "converged", prob, g1, s1, nu0, nuf, tuple(hist), arrival, pt)
 
 
 def solve_geocentric(prob: LunarProblem, log=None):

@@ -144,12 +144,15 @@ class Shooter:
     def __init__(self, prob: Problem, param: str = "sp", sp_fixed: float = 1.0, start_of=None):
         """param: what the continuation parameter of ``residual``/``jacobian`` is: "sp", the perturbation
         scale; "thrust", the given thrust (scaled) of a fixed-thrust problem; "range", the angular
-        range dL of a Tmin problem (about ``prob.anchor``); or "start", a parameter u of the initial
+        range dL of a Tmin problem (about ``prob.anchor``); "tf", the arrival epoch (scaled) of a leg
+        with both epochs fixed; or "start", a parameter u of the initial
         orbit, ``start_of(u)`` giving its (p km, e_x, e_y, i_x, i_y) as a (5, n) array for a complex
         array u (analytic in u, for the complex-step derivative). For all but "sp" the perturbation
         scale is sp_fixed."""
-        if param not in ("sp", "thrust", "range", "start"):
-            raise ValueError(f"param: expected 'sp', 'thrust', 'range' or 'start', got {param!r}")
+        if param not in ("sp", "thrust", "range", "start", "tf"):
+            raise ValueError(f"param: expected 'sp', 'thrust', 'range', 'start' or 'tf', got {param!r}")
+        if param == "tf" and prob.leg.time_mode != "fixed":
+            raise ValueError(f"param 'tf' needs a leg with time_mode 'fixed', got {prob.leg.time_mode!r}")
         if (param == "start") != (start_of is not None):
             raise ValueError("start_of: needed exactly when param is 'start'")
         self.prob = prob
@@ -220,6 +223,10 @@ class Shooter:
             Y0[:, 0] = X[0] / sc.du
             Y0[:, 1:5] = X[1:5].T
             sp = np.full(ncol, self.sp_fixed, dtype=complex)
+        tf = sc.tf
+        if self.param == "tf":
+            tf = sp
+            sp = np.full(ncol, self.sp_fixed, dtype=complex)
         Yf = np.zeros_like(Y0)
         H0 = np.zeros(ncol, dtype=complex)
         Hf = np.zeros(ncol, dtype=complex)
@@ -235,7 +242,7 @@ class Shooter:
         if prob.leg.time_mode == "free_tf":
             F[:, 6] = Yf[:, D.I_PT]
         else:
-            F[:, 6] = Yf[:, D.I_T] - sc.tf
+            F[:, 6] = Yf[:, D.I_T] - tf
         if tmin:
             F[:, 7] = Yf[:, D.I_M] - 1.0 if prob.leg.mass_at_end else Yf[:, D.I_PM]
             F[:, 8] = Yf[:, D.I_PTHR]
@@ -261,6 +268,11 @@ class Shooter:
         J = (F[:n].imag / HSTEP).T.copy()
         ftau = (F[n].imag / HSTEP) * dsp if with_tau else None
         return f, J, ftau
+
+    def final_state(self, z, sp=1.0):
+        """The state and costates at the end of the integration (real, scaled units, ``dynamics`` layout)."""
+        _, Yf, _, _ = self.residual_cols(np.asarray(z, dtype=complex)[None, :], np.array([complex(sp)]))
+        return Yf[0].real.copy()
 
     def trajectory(self, z, sp=1.0, max_points=400000):
         """Accepted integration points of the nominal solution: (s, y (n, 18)) real, scaled units."""
@@ -577,6 +589,9 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     )
 
 
+OM_GUESS_TOL = 1e-6
+"""Largest OM residual (max norm, scaled) accepted as the seed of the Tmin homotopy when the OM polish
+stops short of its tolerance."""
 RTOL_PATH = 1e-9
 """Integration tolerance of the intermediate stages (continuation paths, range marching); the final
 Newton polish of every stage runs at the problem's own (tighter) tolerance."""
@@ -625,6 +640,11 @@ def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000, om=None) -> L
         sh_om = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol, max_steps=max_steps))
         conv, msg, n = True, "given", 0
     co, sh = _shooters(leg, D.MODE_TMIN, rtol, max_steps)
+    if not conv and np.all(np.isfinite(z_om)) and np.max(np.abs(sh_om.residual(z_om, sp))) < OM_GUESS_TOL and sh_om.last_status == 0:
+        # the OM solution only seeds the Tmin homotopy: a polish stopped by the integration noise of a long
+        # leg (|f| ~ 1e-8 at 20 revolutions) is good enough for that
+        conv = True
+        hist.append(Step("om/accepted as guess", 1.0, 0, float(np.linalg.norm(sh_om.residual(z_om, sp))), 0.0, 0.0, tuple(z_om)))
     if not conv:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
@@ -745,6 +765,112 @@ def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, r
     T_end = float(thrust_n) / sh.sc.fu_n
     z, conv, n, msg = continuation(sh, z, sp0=T_start, sp1=T_end, stage="fixed-thrust", history=hist, tol=tol, dtau0=0.25)
     return _leg_result(sh, z, 0 if conv else 3, "converged" if conv else "fixed thrust: " + msg, hist, n, T_end)
+
+
+def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=TOL_PATH, step_frac=0.01, max_step_frac=0.05,
+                         min_step_frac=1e-5, max_steps=120, nearest=False):
+    """Free the arrival epoch of a Tmin solution z of ``leg`` (time_mode "fixed", angular range fixed).
+
+    The seed's free-arrival condition is p_t(Kf) = 0, i.e. dT_min/dt_f = 0. The family of fixed-epoch
+    solutions is followed in t_f (tangent predictor dz/dt_f = -J^-1 df/dt_f by complex step, Newton
+    corrector, step adapted) in the direction in which T_min decreases (-sign p_t(Kf)) until
+    - p_t(Kf) changes sign: the root by secant, then Newton on the free-arrival problem -> kind "free";
+    - |p_t(Kf)| has a local minimum first (T_min(t_f) has an inflection where it almost stops falling,
+      and falls faster again beyond it): the vertex of the parabola through the last three points, and
+      the fixed-epoch solution there -> kind "knee".
+    With ``nearest`` the march goes instead towards the nearest local minimum of |p_t(Kf)| (both sides
+    probed first; used to follow a knee already found when the range changes).
+    Returns (z, tf_s, kind, pt, message, n_steps); kind is None when the march fails. z solves the
+    free-arrival leg for "free" and the fixed-epoch leg at tf_s otherwise; pt is p_t(Kf) there (scaled)."""
+    if leg.time_mode != "fixed":
+        raise ValueError(f"release_arrival_time: the leg must have time_mode 'fixed', got {leg.time_mode!r}")
+    hist = history if history is not None else []
+    rp = max(rtol, RTOL_PATH)
+    sh = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rp, atol=rp), param="tf", sp_fixed=sp)
+    sc = sh.sc
+    tf = sc.tf
+    dur = abs(sc.tf - sc.t0)
+    z = np.array(z, dtype=float).copy()
+    p0 = sh.final_state(z, tf)[D.I_PT]
+    pts = [(tf, p0, z.copy())]
+    direction = -1.0 if p0 > 0 else 1.0
+    h, hmax, hmin = step_frac * dur, max_step_frac * dur, min_step_frac * dur
+    n = 0
+    kind = None
+
+    def step(z, tf, direction, h):
+        """One predictor-corrector step of the fixed-epoch family; (z, tf, h used, newton iterations) or None."""
+        _, J, ftf = sh.jacobian(z, tf, with_tau=True, dsp=1.0)
+        try:
+            dz = _solve(J, -ftf)
+        except np.linalg.LinAlgError:
+            return None
+        while h >= hmin:
+            tn = tf + direction * h
+            zn, conv, it, _ = newton(sh, z + direction * h * dz, tn, tol=tol, max_iter=12, stage="arrival time", history=hist)
+            if conv:
+                return zn, tn, h, it
+            h *= 0.5
+        return None
+
+    if nearest:
+        # start at the nearest local minimum of |p_t|: probe both sides first
+        side = []
+        for d in (-1.0, 1.0):
+            r = step(z, tf, d, h)
+            if r is None:
+                return z, tf * sc.tu, None, p0, f"arrival-time continuation stalled at t_f = {tf * sc.tu:.6g} s", n
+            side.append((r[1], sh.final_state(r[0], r[1])[D.I_PT], r[0]))
+        n += 2
+        if any(p * p0 <= 0 for _, p, _ in side):
+            b = side[0] if side[0][1] * p0 <= 0 else side[1]
+            pts = sorted([pts[0], b], key=lambda q: q[0] * (1 if b[0] > tf else -1))
+            kind = "free"
+        elif abs(side[0][1]) >= abs(p0) and abs(side[1][1]) >= abs(p0):
+            pts = [side[0], pts[0], side[1]]
+            kind = "knee"
+        else:
+            direction = -1.0 if abs(side[0][1]) < abs(side[1][1]) else 1.0
+            pts.append(side[0] if direction < 0 else side[1])
+            tf, z = pts[-1][0], pts[-1][2]
+    while kind is None and n < max_steps:
+        n += 1
+        r = step(z, tf, direction, h)
+        if r is None:
+            return z, tf * sc.tu, None, pts[-1][1], f"arrival-time continuation stalled at t_f = {tf * sc.tu:.6g} s", n
+        z, tf, h, it = r
+        pts.append((tf, sh.final_state(z, tf)[D.I_PT], z.copy()))
+        if it <= 3:
+            h = min(1.5 * h, hmax)
+        p1, p2 = pts[-2][1], pts[-1][1]
+        if p1 * p2 <= 0:
+            kind = "free"
+        elif len(pts) >= 3 and abs(p2) > abs(p1) and abs(pts[-3][1]) > abs(p1):
+            kind = "knee"
+    if kind is None:
+        return z, tf * sc.tu, None, pts[-1][1], f"no free-arrival point in {max_steps} steps", n
+    if kind == "free":
+        (t1, p1, z1), (t2, p2, z2) = pts[-2], pts[-1]
+        w = p1 / (p1 - p2)
+        zf = (1 - w) * z1 + w * z2
+        fine = Shooter(Problem(replace(leg, time_mode="free_tf", tf_s=0.0), mode=D.MODE_TMIN, rtol=rtol, atol=rtol), sp_fixed=sp)
+        zf, conv, _, nrm = newton(fine, zf, sp, tol=1e-10, stage="arrival time/free", history=hist)
+        if not conv:
+            return z, tf * sc.tu, None, p2, f"free-arrival Newton failed (|f| = {nrm:.3g})", n
+        return zf, float(fine.final_state(zf, sp)[D.I_T] * sc.tu), "free", float(fine.final_state(zf, sp)[D.I_PT]), "converged", n
+    (ta, pa, _), (tb, pb, zb), (tc, pc, _) = pts[-3], pts[-2], pts[-1]
+    # vertex of the parabola through (t, p_t) at the three points
+    den = (ta - tb) * (ta - tc) * (tb - tc)
+    A = (tc * (pb - pa) + tb * (pa - pc) + ta * (pc - pb)) / den
+    B = (tc**2 * (pa - pb) + tb**2 * (pc - pa) + ta**2 * (pb - pc)) / den
+    tk = -B / (2 * A) if A != 0 else tb
+    tk = min(max(tk, min(ta, tc)), max(ta, tc))
+    fine = Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol), param="tf", sp_fixed=sp)
+    _, J, ftf = fine.jacobian(zb, tb, with_tau=True, dsp=1.0)
+    zk, conv, _, nrm = newton(fine, zb - (tk - tb) * _solve(J, ftf), tk, tol=1e-10, stage="arrival time/knee", history=hist)
+    if not conv:
+        return zb, tb * sc.tu, None, pb, f"Newton at the knee failed (|f| = {nrm:.3g})", n
+    return zk, tk * sc.tu, "knee", float(fine.final_state(zk, tk)[D.I_PT]), "converged", n
 
 
 def arclength(shooter: Shooter, z0, sp0, sp1, history=None, ds0=0.05, ds_min=1e-5, ds_max=0.5, max_steps=300, tol=TOL_PATH,

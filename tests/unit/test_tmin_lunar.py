@@ -96,3 +96,84 @@ def test_selenocentric_start_is_the_scaled_eml1_state_and_analytic():
     d_fd = (LU.selenocentric_start(eml, 0.13 + 1e-6)[:, 0] - LU.selenocentric_start(eml, 0.13 - 1e-6)[:, 0]) / 2e-6
     np.testing.assert_allclose(d_cs, d_fd, rtol=1e-7, atol=1e-9)
     assert abs(d_cs[0]) > 1e4  # p changes fast with gamma: the derivative is not trivially zero
+
+
+@pytest.fixture(scope="module")
+def timed_elliptic():
+    """Tmin from EML1 to the elliptic orbit with both epochs fixed (2.774 rev, arrival 7.93 d after
+    EML1, 931.331 kg at EML1): converges directly from the OM solution, unlike the free-arrival problem."""
+    from dataclasses import replace
+
+    from kust.tmin import solver as S
+    from kust.tmin.model import DAY
+
+    prob = LU.LunarProblem(thrust_n=0.7, target="elliptic")
+    eml = LU.eml1_state()
+    leg = replace(LU.selenocentric_leg(prob, 2 * math.pi * 2.774, 931.331, eml), time_mode="fixed", tf_s=7.93 * DAY)
+    r = S.solve_tmin(leg, rtol=1e-10)
+    assert r.success, r.message
+    return leg, r
+
+
+def test_arrival_epoch_parameter_gives_the_derivative_of_the_residual(timed_elliptic):
+    from dataclasses import replace
+
+    from kust.tmin import dynamics as D
+    from kust.tmin import solver as S
+
+    leg, r = timed_elliptic
+    sh = S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=1e-11, atol=1e-11), param="tf")
+    tf = sh.sc.tf
+    f, J, ftf = sh.jacobian(np.array(r.z), tf, with_tau=True, dsp=1.0)
+    assert np.max(np.abs(f)) < 1e-8  # the parameter reproduces the leg's own epoch
+    h = 1e-5 * tf
+    fd = (sh.residual(np.array(r.z), tf + h) - sh.residual(np.array(r.z), tf - h)) / (2 * h)
+    np.testing.assert_allclose(ftf, fd, rtol=1e-5, atol=1e-9)
+    assert abs(ftf[6]) == pytest.approx(1.0)  # d(t(Kf) - tf)/dtf = -1, the other rows through nothing else
+    with pytest.raises(ValueError, match="time_mode 'fixed'"):
+        S.Shooter(S.Problem(replace(leg, time_mode="free_tf")), param="tf")
+
+
+def test_release_of_the_arrival_epoch_finds_the_knee_and_the_free_arrival_point(timed_elliptic):
+    """From 7.93 d the fixed-epoch family, followed towards later arrival (T_min falls), first passes a
+    local minimum of |p_t(Kf)| (the knee, ~8.4 d), and beyond it p_t(Kf) = 0 (the free-arrival optimum of
+    this range, ~10.9 d, with the lower T_min of a long stay near L1)."""
+    from dataclasses import replace
+
+    from kust.tmin import dynamics as D
+    from kust.tmin import solver as S
+    from kust.tmin.model import DAY
+
+    leg, r = timed_elliptic
+    zk, tk, kind, pk, msg, n = S.release_arrival_time(leg, r.z, rtol=1e-10)
+    assert kind == "knee", msg
+    assert 8.0 * DAY < tk < 9.0 * DAY and n < 40
+    at_knee = replace(leg, tf_s=tk)
+    sh = S.Shooter(S.Problem(at_knee, mode=D.MODE_TMIN, rtol=1e-10, atol=1e-10), param="tf")
+    assert np.max(np.abs(sh.residual(zk, sh.sc.tf))) < 1e-9
+    assert zk[7] < r.z[7]  # later arrival, lower minimum thrust
+    # |p_t| is locally smallest there: larger a quarter of a day on either side
+    for d in (-0.25 * DAY, 0.25 * DAY):
+        zn, ok, _, _ = S.newton(sh, zk, (tk + d) / sh.sc.tu, tol=1e-9)
+        assert ok
+        assert abs(sh.final_state(zn, (tk + d) / sh.sc.tu)[D.I_PT]) > abs(pk)
+    # from beyond the knee the march reaches p_t(Kf) = 0: a solution of the free-arrival problem
+    zb, ok, _, _ = S.newton(sh, zk, 9.5 * DAY / sh.sc.tu, tol=1e-9, max_iter=30)
+    assert ok
+    zf, tf, kind, pf, msg, n = S.release_arrival_time(replace(leg, tf_s=9.5 * DAY), zb, rtol=1e-10)
+    assert kind == "free", msg
+    free = S.Shooter(S.Problem(replace(leg, time_mode="free_tf"), rtol=1e-10, atol=1e-10))
+    assert np.max(np.abs(free.residual(zf))) < 1e-9 and pf == pytest.approx(0.0, abs=1e-9)
+    assert 10.0 * DAY < tf < 12.0 * DAY and zf[7] < zk[7]
+    # and with nearest=True from the knee itself it stays there
+    zk2, tk2, kind2, _, _, _ = S.release_arrival_time(at_knee, zk, rtol=1e-10, nearest=True)
+    assert kind2 == "knee" and tk2 == pytest.approx(tk, abs=0.02 * DAY)
+
+
+def test_transfer_time_guess_is_edelbaum_with_the_rocket_equation():
+    # coplanar: dv = v0 - vf; at small dv the duration is m0 dv / T
+    t = LU.transfer_time_guess(4902.8, 20000.0, 10000.0, 0.0, 1000.0, 1.0, 1e6)
+    dv = math.sqrt(4902.8 / 10000.0) - math.sqrt(4902.8 / 20000.0)
+    assert t == pytest.approx(1000.0 * dv * 1000.0, rel=1e-6)
+    # a plane change adds to it
+    assert LU.transfer_time_guess(4902.8, 20000.0, 10000.0, 0.2, 1000.0, 1.0, 34.3) > LU.transfer_time_guess(4902.8, 20000.0, 10000.0, 0.0, 1000.0, 1.0, 34.3)
