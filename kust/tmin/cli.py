@@ -107,6 +107,11 @@ def _lunar(args) -> int:
         g = res.geocentric_summary()
         if g is not None:
             print(f"  geocentric leg: {g['duration_days']:.3f} d, {g['mass_at_eml1_kg']:.3f} kg at EML1, departs {g['departure_days_before_eml1']:.3f} d before")
+        if out["arrival_condition"] == "knee":
+            print(f"  selenocentric arrival epoch: at the knee of T_min(t_f), p_t(K_f) = {res.arrival_pt:.3g} (scaled): T_min still falls "
+                  "slowly with later arrival there, and the free-arrival condition p_t = 0 has no root before it")
+        elif out["arrival_condition"] == "free":
+            print("  selenocentric arrival epoch: free, p_t(K_f) = 0")
     return 0 if out["converged"] else 1
 
 

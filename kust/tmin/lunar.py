@@ -19,41 +19,38 @@ Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all 
 - angular-range guesses come from the circle-to-circle spiral formula at the orbits' semi-major axes,
   nothing from the seed's answers.
 
-Status: the geocentric leg converges (OM -> perturbations -> Tmin -> range for T*) at every thrust of
-the seed. The selenocentric leg converges for Table 2 (the elliptic lunar orbit, 0.3-0.7 N): from EML1
-the OM problem, continued in the perturbations, reaches the full model for short ranges (up to ~5 rev),
-so ``solve_selenocentric`` falls back to ``SC_START_REVS`` and the outer problem then moves the range
-to T*. For the first example (the circular orbit, T* = 0.2 N, ~20 rev) it does not converge yet:
+Status: both legs converge at every thrust of the seed, to both lunar orbits. The geocentric leg: OM ->
+perturbations -> Tmin -> range for T*. The selenocentric leg (``solve_selenocentric_timed``): from EML1
+the free-arrival problem folds on every continuation path tried (below), but with the arrival epoch
+held fixed the OM -> Tmin homotopy converges directly, also at ~20 revolutions. The epoch is then
+released along the fixed-epoch family (``solver.release_arrival_time``). On that family, to the
+circular orbit at 0.2 N, T_min keeps falling with later arrival: p_t(Kf) has no root before the first
+inflection of T_min(t_f) (the "knee", |p_t| smallest, ~2e-5 scaled against ~6e-4 at the Edelbaum
+epoch), and beyond it T_min falls faster again towards extremals that linger near L1 for days (those
+are what the free-arrival condition found before, e.g. Table 2 at 0.7 N: 10.70 d instead of the
+paper's 7.93). The seed's numbers are the knee: at the paper's own range and duration (20.02767 rev,
+32.33 d) the fixed-epoch T_min is 0.19951 N. So where p_t(Kf) has no root before the knee, the arrival
+epoch is the knee (reported as ``arrival == "knee"`` with its p_t), and the range is found by a secant
+on T_min at the knee. Kept as fallback: the free-arrival attempts from the spiral range and from
+``SC_START_REVS``.
+
+Free-arrival paths tried before, all of which turn back before reaching the real problem:
 - from EML1 to the circular orbit the OM continuation fails at 2.5-5 rev; at 1-2 rev OM solves but the
   OM -> Tmin homotopy does not. From the elliptic solution at 6.25 rev the target blends to the
   circular orbit (T_min 0.627 N), but the range continuation towards 0.2 N folds at 15.41 rev
-  (0.2549 N) and turns back on itself (no corrected point beyond 15.4105 rev along the null space of
-  the augmented Jacobian there: a plain fold, so T_min >= 0.2549 N on this family); blending the
-  target at fixed 0.2 N from the elliptic solution (9.58 rev) folds at 77% of the way (16.56 rev).
-Earlier paths, all of which turn back before reaching the real problem:
+  (0.2549 N); blending the target at fixed 0.2 N from the elliptic solution (9.58 rev) folds at 77 %
+  of the way (16.56 rev); a costate-jump homotopy from the elliptic 0.2 N solution followed by a spiral
+  to the circular orbit snakes at 6 % of the way;
 - in the scale of the perturbations from the Keplerian problem, the OM family folds at ~0.92 of the
   Earth's pull (~0.84 for Tmin), for every range tried (18.5-22.5 rev), integrated forward or backward
-  (``selenocentric_leg_reversed``); pseudo-arclength past the fold snakes back and forth between 0.16
-  and 0.93 without reaching 1;
-- moving the start point along the Moon-Earth line towards L1 (``gamma``, full perturbations): with
-  the range fixed the OM family stalls at gamma = 0.1484 of 0.15093; with the thrust fixed at T* =
-  0.2 N and the range free, the Tmin family (20.10 rev at gamma = 0.13) folds at gamma = 0.14470
-  (19.95 rev) and ends on its way back at a singular point, gamma = 0.143676 (20.06 rev).
-  At 0.5 N (8.16 rev at gamma = 0.13) it ends at 0.14297, at 0.7 N (5.66 rev) it folds at 0.14340,
-  and at 0.7 N to the elliptic orbit (2.69 rev) at 0.14308 (``benchmarks/tmin_selenocentric_family.py``):
-  the obstacle sits in the start region, whatever the range and the target, and does not move with
-  the integration tolerance (1e-9 -> 1e-12 at 0.7 N). It is not the ephemeris either: with the
-  Earth on a circular orbit about the Moon (start at the CR3BP L1 equilibrium, scaled) the 0.7 N
-  family folds at 0.14394; and the OM family (6 rev) folds at 0.14863. Where the
-  family ends after the fold (0.5 N: gamma = 0.142966) the augmented Jacobian [J, df/dgamma] is
-  rank-deficient by one (a branch-point signature); predictor steps along its two-dimensional null
-  space did not find another branch. Smoothing the Tmin control
-  (T A/sqrt(|A|^2 + eps^2), removing the direction flip where the primer nearly vanishes a day after
-  the start) moves the fold earlier (0.1397 at eps = 2e-5), not away; and the geocentric extremal
-  continued past EML1 leaves the Moon (it does not offer a path into the Moon's well).
-Along the family the start drifts outward (towards L1) for days before falling to the first
-periselene; the solutions from L1 itself belong to another family. ``solve_lunar`` returns status 3
-with the geocentric leg solved.
+  (``selenocentric_leg_reversed``);
+- moving the start point along the Moon-Earth line towards L1 (``gamma``): the Tmin families fold at
+  gamma = 0.1447 (0.2 N), 0.14297 (0.5 N), 0.14340 (0.7 N), 0.14308 (0.7 N, elliptic) of 0.15093
+  (``benchmarks/tmin_selenocentric_family.py``), also with the Earth on a circular orbit and with a
+  smoothed control.
+Those free-arrival extremals start by thrusting outward and drift away from the Moon for ~3 days
+(first periselene 8.7 d after EML1 at 0.2 N to the elliptic orbit); the knee extremal to the circular
+orbit starts falling within a day (first periselene at 6.2 d).
 """
 
 from __future__ import annotations
@@ -267,8 +264,10 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
        (the free arrival time lets the extremals linger near L1, where the continuation folds);
     2. ``solver.release_arrival_time``: the arrival epoch is moved to where p_t(Kf) = 0 ("free": then the
        outer problem in the range, ``solve_range_for_thrust``), or, where T_min(t_f) has no stationary
-       point before its inflection, to that inflection ("knee": then the range for T* at that epoch and
-       the knee again, alternately, until the knee stays within ``SC_KNEE_TOL_S``).
+       point before its inflection, to that inflection ("knee": then a secant on T_min at the knee as a
+       function of the range, each step moving the range at the epoch of the last knee and finding the
+       knee again nearby, until T_min is within 1e-4 of T*; last, the range for T* exactly at the epoch
+       of the last knee).
     Returns (tmin result of stage 1, result with T = T* or None, kind, p_t(Kf) scaled)."""
     from dataclasses import replace
 

@@ -1,4 +1,5 @@
-"""The seed's lunar example: boundary data (fast) and the full T* = 0.2 N example (slow)."""
+"""The seed's lunar example: boundary data, the arrival-epoch release, Table 2 at 0.7 N end to end, and the full
+T* = 0.2 N example (slow)."""
 
 import json
 import math
@@ -52,7 +53,9 @@ def test_geocentric_leg_of_the_first_example():
 def test_table2_example_at_0p7_to_the_elliptic_orbit_end_to_end():
     """Table 2, T* = 0.7 N to the elliptic lunar orbit (orientation assumed: i 35, RAAN 10, argp 0 deg), both
     legs and the outer problem from scratch through the CLI. The geocentric range is the paper's 21.13 rev
-    within 0.5 %; the selenocentric one depends on the orientation the paper omits (2.774 rev there)."""
+    within 0.5 %; the selenocentric one depends on the orientation the paper omits (2.774 rev there).
+    The selenocentric leg goes through the fixed arrival epoch and its knee (``solve_selenocentric_timed``):
+    the free-arrival extremal found before took 10.70 d instead of the paper's 7.93 (49.668 d in all)."""
     out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.7", "--target", "elliptic", "--json"],
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr
@@ -62,17 +65,21 @@ def test_table2_example_at_0p7_to_the_elliptic_orbit_end_to_end():
     assert data["revs_selenocentric"] == pytest.approx(2.774, rel=0.1)
     # constant 0.7 N on both legs: the final mass follows from the total duration alone
     assert data["final_mass_kg"] == pytest.approx(1000.0 - 0.7 * data["duration_days"] * 86400 / (3500 * 9.80665), rel=1e-9)
-    assert data["duration_days"] == pytest.approx(46.903, rel=0.1)
+    assert data["arrival_condition"] == "knee"
+    assert data["duration_days"] == pytest.approx(46.903, rel=0.01)
+    assert data["final_mass_kg"] == pytest.approx(917.355, abs=1.0)
     assert 0.0 <= data["nu0_deg"] < 360.0 and 0.0 <= data["nuf_deg"] < 360.0
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="to the circular lunar orbit every selenocentric family tried folds before T* = 0.2 N (see kust.tmin.lunar)")
 def test_first_example_against_the_paper():
+    """The issue's targets: duration and revolutions within 0.5 %, final mass within 0.5 kg (~200 s)."""
     out = subprocess.run([sys.executable, "-m", "kust", "tmin", "lunar", "--thrust", "0.2", "--json"], capture_output=True, text=True)
     data = json.loads(out.stdout)
-    assert set(data) == {"thrust_N", "duration_days", "final_mass_kg", "revs_geocentric", "revs_selenocentric", "nu0_deg", "nuf_deg", "converged"}
+    assert set(data) == {"thrust_N", "duration_days", "final_mass_kg", "revs_geocentric", "revs_selenocentric", "nu0_deg", "nuf_deg",
+                         "converged", "arrival_condition"}
     assert data["converged"], out.stderr
+    assert data["arrival_condition"] == "knee"
     assert data["duration_days"] == pytest.approx(164.587, rel=5e-3)
     assert data["final_mass_kg"] == pytest.approx(917.113, abs=0.5)
     assert data["revs_geocentric"] == pytest.approx(74.09908, rel=5e-3)
