@@ -184,3 +184,33 @@ def test_transfer_time_guess_is_edelbaum_with_the_rocket_equation():
     assert t == pytest.approx(1000.0 * dv * 1000.0, rel=1e-6)
     # a plane change adds to it
     assert LU.transfer_time_guess(4902.8, 20000.0, 10000.0, 0.2, 1000.0, 1.0, 34.3) > LU.transfer_time_guess(4902.8, 20000.0, 10000.0, 0.0, 1000.0, 1.0, 34.3)
+
+
+def test_selenocentric_leg_of_the_first_example_from_eml1():
+    """EML1 -> circular lunar orbit at T* = 0.2 N from the geocentric leg's mass at EML1 (933.4148 kg,
+    ``test_geocentric_leg_of_the_first_example``): the paper's 20.02767 revolutions within 0.5 % (~60 s)."""
+    from kust.tmin import dynamics as D
+    from kust.tmin import solver as S
+    from kust.tmin.model import DAY, MU_MOON
+
+    prob = LU.LunarProblem(thrust_n=0.2)
+    eml = LU.eml1_state()
+    m_l1 = 933.4147572304522
+    dL = LU.spiral_range_guess(MU_MOON, eml.selenocentric["a"], LU.target_orbit_mee(prob)[1], m_l1, 0.2)
+    hist = []
+    r0, r1, kind, pt = LU.solve_selenocentric_timed(prob, m_l1, dL, eml, history=hist)
+    assert r1 is not None and r1.success, (r0.message, r1 and r1.message)
+    assert kind == "knee" and abs(pt) < 1e-4
+    assert r1.thrust_n == pytest.approx(0.2, abs=1e-9)
+    assert r1.revs == pytest.approx(20.02767, rel=5e-3)
+    # the paper's total 164.587 d less this geocentric leg's 132.258 d
+    assert r1.duration_s / DAY == pytest.approx(164.587 - 132.258, rel=0.02)
+    assert r1.final_mass_kg == pytest.approx(m_l1 - 0.2 * r1.duration_s / (3500 * 9.80665), rel=1e-9)
+    leg = LU.selenocentric_leg(prob, r1.dL, m_l1, eml)
+    from dataclasses import replace
+
+    sh = S.Shooter(S.Problem(replace(leg, time_mode="fixed", tf_s=r1.tf_s), mode=D.MODE_TMIN, rtol=prob.rtol, atol=prob.rtol))
+    assert np.max(np.abs(sh.residual(np.array(r1.z)))) < 1e-8
+    # every stage is in the history (for the recording)
+    stages = {h.stage.split(":")[0] for h in hist}
+    assert {"selenocentric/timed", "selenocentric/arrival time", "selenocentric/range"} <= stages
