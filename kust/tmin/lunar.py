@@ -256,6 +256,11 @@ SC_KNEE_ITER = 8
 """Secant steps on T_min at the knee as a function of the range (``solve_selenocentric_timed``)."""
 
 
+def final_pt(leg, z_tmin):
+    """p_t(Kf) (scaled) of a Tmin solution of a leg (0 where the arrival time is free and solved)."""
+    return float(S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=1e-11, atol=1e-11)).final_state(z_tmin)[D.I_PT])
+
+
 def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
     """The selenocentric leg from EML1 reached through the arrival epoch held fixed first.
 
@@ -305,7 +310,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     def fixed_thrust_free(dL, z):
         r1 = S.solve_range_for_thrust(selenocentric_leg(prob, dL, m_l1_kg, eml), prob.thrust_n, z, anchor="initial", rtol=prob.rtol)
         hist.extend(_prefix(r1.history, "selenocentric/range"))
-        return r0, r1, "free", 0.0
+        return r0, r1, "free", final_pt(selenocentric_leg(prob, r1.dL, m_l1_kg, eml), r1.z)
 
     dL = dL_guess
     z, tf, kind, pt = knee(dL, tf, np.array(r0.z))
@@ -342,7 +347,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         log(f"selenocentric, arrival at the knee, {tf / DAY:.4f} d: range for {prob.thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
     if not r1.success:
         return r0, r1, None, pt
-    return r0, r1, "knee", float(S.Shooter(S.Problem(timed(r1.dL, tf))).final_state(r1.z)[D.I_PT])
+    return r0, r1, "knee", final_pt(timed(r1.dL, tf), r1.z)
 
 
 def _prefix(hist, name):
@@ -391,7 +396,7 @@ def solve_selenocentric(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml
         if s1 is not None:
             hist += _prefix(s1.history, "selenocentric")
             if s1.success:
-                return s0, s1, "free", float(S.Shooter(S.Problem(leg_at(s1.dL))).final_state(s1.z)[D.I_PT])
+                return s0, s1, "free", final_pt(leg_at(s1.dL), s1.z)
     return s0, s1, None, float("nan")
 
 
