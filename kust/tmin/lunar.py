@@ -299,8 +299,9 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         return r0, None, None, float("nan")
     steps = []
 
-    def knee(dL, tf, z, nearest=False):
-        z, tf_new, kind, pt, msg, _ = S.release_arrival_time(timed(dL, tf), z, rtol=prob.rtol, history=steps, nearest=nearest)
+    def knee(dL, tf, z, nearest=False, knee_sign=None):
+        z, tf_new, kind, pt, msg, _ = S.release_arrival_time(timed(dL, tf), z, rtol=prob.rtol, history=steps, nearest=nearest,
+                                                             knee_sign=knee_sign)
         hist.extend(_prefix(steps, "selenocentric/arrival time"))
         steps.clear()
         if log:
@@ -323,6 +324,8 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     fu = S.Scaled(timed(dL, tf)).fu_n
     Tt = prob.thrust_n / fu
     pts = [(dL, z[7])]
+    knee_sign = None  # set once a free-arrival root near the knee has failed to carry the range to T*
+    first_sign = 1.0 if pt >= 0 else -1.0
     for _ in range(SC_KNEE_ITER):
         (d1, T1) = pts[-1]
         if abs(T1 - Tt) < 1e-4 * Tt:
@@ -334,11 +337,17 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         steps.clear()
         if not conv:
             return r0, None, None, pt
-        z, tf, kind, pt = knee(dn, tf, zc, nearest=True)
-        if kind is None:
-            return r0, None, None, pt
+        zk, tfk, kind, ptk = knee(dn, tf, zc, nearest=True, knee_sign=knee_sign)
         if kind == "free":
-            return fixed_thrust_free(dn, z)
+            res = fixed_thrust_free(dn, zk)
+            if res[1].success:
+                return res
+            # a root pair beside the knee that folds away before T*: follow the knee through it
+            knee_sign = first_sign
+            zk, tfk, kind, ptk = knee(dn, tf, zc, nearest=True, knee_sign=knee_sign)
+        if kind is None:
+            return r0, None, None, ptk
+        z, tf, pt = zk, tfk, ptk
         pts.append((dn, z[7]))
     dL = pts[-1][0]
     r1 = S.solve_range_for_thrust(timed(dL, tf), prob.thrust_n, z, anchor="initial", rtol=prob.rtol, max_step_rev=0.05)

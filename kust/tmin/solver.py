@@ -768,7 +768,7 @@ def solve_fixed_thrust(leg: LegSpec, thrust_n, z_tmin, anchor="final", sp=1.0, r
 
 
 def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=TOL_PATH, step_frac=0.01, max_step_frac=0.05,
-                         min_step_frac=1e-5, max_steps=120, nearest=False):
+                         min_step_frac=1e-5, max_steps=120, nearest=False, knee_sign=None):
     """Free the arrival epoch of a Tmin solution z of ``leg`` (time_mode "fixed", angular range fixed).
 
     The seed's free-arrival condition is p_t(Kf) = 0, i.e. dT_min/dt_f = 0. The family of fixed-epoch
@@ -779,7 +779,9 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
       and falls faster again beyond it): the vertex of the parabola through the last three points, and
       the fixed-epoch solution there -> kind "knee".
     With ``nearest`` the march goes instead towards the nearest local minimum of |p_t(Kf)| (both sides
-    probed first; used to follow a knee already found when the range changes).
+    probed first; used to follow a knee already found when the range changes). With ``knee_sign`` (+1 or
+    -1) sign changes of p_t(Kf) are not stopping points and the knee is the local minimum of
+    knee_sign * p_t(Kf): the same inflection of T_min(t_f), followed where p_t crosses zero near it.
     Returns (z, tf_s, kind, pt, message, n_steps); kind is None when the march fails. z solves the
     free-arrival leg for "free" and the fixed-epoch leg at tf_s otherwise; pt is p_t(Kf) there (scaled)."""
     if leg.time_mode != "fixed":
@@ -794,6 +796,12 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
     p0 = sh.final_state(z, tf)[D.I_PT]
     pts = [(tf, p0, z.copy())]
     direction = -1.0 if p0 > 0 else 1.0
+    sgn = (1.0 if p0 >= 0 else -1.0) if knee_sign is None else float(knee_sign)
+    stop_at_roots = knee_sign is None
+
+    def key(p):
+        """What the knee minimises: |p_t| while p_t keeps its sign, knee_sign * p_t otherwise."""
+        return sgn * p
     h, hmax, hmin = step_frac * dur, max_step_frac * dur, min_step_frac * dur
     n = 0
     kind = None
@@ -822,15 +830,15 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
                 return z, tf * sc.tu, None, p0, f"arrival-time continuation stalled at t_f = {tf * sc.tu:.6g} s", n
             side.append((r[1], sh.final_state(r[0], r[1])[D.I_PT], r[0]))
         n += 2
-        if any(p * p0 <= 0 for _, p, _ in side):
+        if stop_at_roots and any(p * p0 <= 0 for _, p, _ in side):
             b = side[0] if side[0][1] * p0 <= 0 else side[1]
             pts = sorted([pts[0], b], key=lambda q: q[0] * (1 if b[0] > tf else -1))
             kind = "free"
-        elif abs(side[0][1]) >= abs(p0) and abs(side[1][1]) >= abs(p0):
+        elif key(side[0][1]) >= key(p0) and key(side[1][1]) >= key(p0):
             pts = [side[0], pts[0], side[1]]
             kind = "knee"
         else:
-            direction = -1.0 if abs(side[0][1]) < abs(side[1][1]) else 1.0
+            direction = -1.0 if key(side[0][1]) < key(side[1][1]) else 1.0
             pts.append(side[0] if direction < 0 else side[1])
             tf, z = pts[-1][0], pts[-1][2]
     while kind is None and n < max_steps:
@@ -843,9 +851,9 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
         if it <= 3:
             h = min(1.5 * h, hmax)
         p1, p2 = pts[-2][1], pts[-1][1]
-        if p1 * p2 <= 0:
+        if stop_at_roots and p1 * p2 <= 0:
             kind = "free"
-        elif len(pts) >= 3 and abs(p2) > abs(p1) and abs(pts[-3][1]) > abs(p1):
+        elif len(pts) >= 3 and key(p2) > key(p1) and key(pts[-3][1]) > key(p1):
             kind = "knee"
     if kind is None:
         return z, tf * sc.tu, None, pts[-1][1], f"no free-arrival point in {max_steps} steps", n

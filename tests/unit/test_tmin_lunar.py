@@ -214,3 +214,22 @@ def test_selenocentric_leg_of_the_first_example_from_eml1():
     # every stage is in the history (for the recording)
     stages = {h.stage.split(":")[0] for h in hist}
     assert {"selenocentric/timed", "selenocentric/arrival time", "selenocentric/range"} <= stages
+
+
+def test_knee_followed_through_a_root_pair_that_folds_away():
+    """Elliptic orbit with periselene at argp 270 deg, 0.7 N: on the secant towards T* a pair of
+    free-arrival roots appears beside the knee, and the free-arrival range continuation folds before T*
+    (2.8083 rev). The knee is then followed through the roots (``release_arrival_time(knee_sign=...)``)
+    and the leg solves (~20 s)."""
+    from kust.tmin.model import DAY, MU_MOON
+
+    prob = LU.LunarProblem(thrust_n=0.7, target="elliptic", elliptic=(6000.0, 10000.0, 35.0, 10.0, 270.0))
+    eml = LU.eml1_state()
+    m_l1 = 931.3309390998417
+    dL = LU.spiral_range_guess(MU_MOON, eml.selenocentric["a"], LU.target_orbit_mee(prob)[1], m_l1, 0.7)
+    lines = []
+    r0, r1, kind, pt = LU.solve_selenocentric_timed(prob, m_l1, dL, eml, log=lines.append)
+    assert any("arrival free" in m for m in lines)  # the root pair was met on the way
+    assert r1 is not None and r1.success and kind == "knee", lines
+    assert r1.thrust_n == pytest.approx(0.7, abs=1e-9)
+    assert 2.7 < r1.revs < 2.9 and 8.0 < r1.duration_s / DAY < 9.5
