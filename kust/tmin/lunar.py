@@ -272,7 +272,8 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
        point before its inflection, to that inflection ("knee": then a secant on T_min at the knee as a
        function of the range, each step moving the range at the epoch of the last knee and finding the
        knee again nearby, until T_min is within 1e-4 of T*; last, the range for T* exactly at the epoch
-       of the last knee).
+       of the last knee). Where a pair of free-arrival roots appears beside the knee on the way and
+       its range continuation folds before T*, the knee is followed through the roots (``knee_sign``).
     Returns (tmin result of stage 1, result with T = T* or None, kind, p_t(Kf) scaled)."""
     from dataclasses import replace
 
