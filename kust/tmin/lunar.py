@@ -56,7 +56,7 @@ orbit starts falling within a day (first periselene at 6.2 d).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -64,7 +64,8 @@ from . import dynamics as D
 from . import ephemeris
 from . import solver as S
 from .eml1 import eml1_state
-from .equinoctial import cartesian_to_mee, classical_to_mee
+from ..elements import perifocal_basis
+from .equinoctial import cartesian_to_mee, classical_to_mee, mee_to_classical
 from .model import DAY, G0, J2_EARTH, MU_EARTH, MU_MOON, MU_SUN, R_EARTH, R_MOON
 
 EPOCH_UTC = "2021-09-18T12:00:00"
@@ -234,10 +235,10 @@ def selenocentric_start(eml, gamma):
 
 
 def _plane_normal(x):
-    """Unit normal of the orbit plane of MEE (p, e_x, e_y, i_x, i_y) (i_x + i i_y = tan(i/2) e^(i RAAN))."""
-    ix, iy = float(x[3]), float(x[4])
-    inc, raan = 2.0 * math.atan(math.hypot(ix, iy)), math.atan2(iy, ix)
-    return np.array([math.sin(raan) * math.sin(inc), -math.cos(raan) * math.sin(inc), math.cos(inc)])
+    """Unit normal of the orbit plane of MEE (p, e_x, e_y, i_x, i_y): P x Q of the perifocal basis."""
+    _, _, inc, raan, argp, _ = mee_to_classical(*x[:5], 0.0)
+    P, Q = perifocal_basis(np.atleast_1d(inc), np.atleast_1d(raan), np.atleast_1d(argp))
+    return np.cross(P[0], Q[0])
 
 
 def transfer_time_guess(mu, a0, af, di_rad, m0, thrust_n, c_kms):
@@ -256,9 +257,9 @@ SC_KNEE_ITER = 8
 """Secant steps on T_min at the knee as a function of the range (``solve_selenocentric_timed``)."""
 
 
-def final_pt(leg, z_tmin):
+def final_pt(leg, z_tmin, rtol):
     """p_t(Kf) (scaled) of a Tmin solution of a leg (0 where the arrival time is free and solved)."""
-    return float(S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=1e-11, atol=1e-11)).final_state(z_tmin)[D.I_PT])
+    return float(S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol)).final_state(z_tmin)[D.I_PT])
 
 
 def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
@@ -275,8 +276,6 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
        of the last knee). Where a pair of free-arrival roots appears beside the knee on the way and
        its range continuation folds before T*, the knee is followed through the roots (``knee_sign``).
     Returns (tmin result of stage 1, result with T = T* or None, kind, p_t(Kf) scaled)."""
-    from dataclasses import replace
-
     eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
     hist = history if history is not None else []
     c = prob.isp_s * G0 / 1000
@@ -312,7 +311,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     def fixed_thrust_free(dL, z):
         r1 = S.solve_range_for_thrust(selenocentric_leg(prob, dL, m_l1_kg, eml), prob.thrust_n, z, anchor="initial", rtol=prob.rtol)
         hist.extend(_prefix(r1.history, "selenocentric/range"))
-        return r0, r1, "free", final_pt(selenocentric_leg(prob, r1.dL, m_l1_kg, eml), r1.z)
+        return r0, r1, "free", final_pt(selenocentric_leg(prob, r1.dL, m_l1_kg, eml), r1.z, prob.rtol)
 
     dL = dL_guess
     z, tf, kind, pt = knee(dL, tf, np.array(r0.z))
@@ -357,7 +356,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         log(f"selenocentric, arrival at the knee, {tf / DAY:.4f} d: range for {prob.thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
     if not r1.success:
         return r0, r1, None, pt
-    return r0, r1, "knee", final_pt(timed(r1.dL, tf), r1.z)
+    return r0, r1, "knee", final_pt(timed(r1.dL, tf), r1.z, prob.rtol)
 
 
 def _prefix(hist, name):
@@ -406,7 +405,7 @@ def solve_selenocentric(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml
         if s1 is not None:
             hist += _prefix(s1.history, "selenocentric")
             if s1.success:
-                return s0, s1, "free", final_pt(leg_at(s1.dL), s1.z)
+                return s0, s1, "free", final_pt(leg_at(s1.dL), s1.z, prob.rtol)
     return s0, s1, None, float("nan")
 
 

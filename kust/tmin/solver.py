@@ -640,11 +640,13 @@ def solve_tmin(leg: LegSpec, sp=1.0, rtol=1e-11, max_steps=400000, om=None) -> L
         sh_om = Shooter(Problem(leg, mode=D.MODE_OM, rtol=rtol, atol=rtol, max_steps=max_steps))
         conv, msg, n = True, "given", 0
     co, sh = _shooters(leg, D.MODE_TMIN, rtol, max_steps)
-    if not conv and np.all(np.isfinite(z_om)) and np.max(np.abs(sh_om.residual(z_om, sp))) < OM_GUESS_TOL and sh_om.last_status == 0:
+    if not conv and np.all(np.isfinite(z_om)):
         # the OM solution only seeds the Tmin homotopy: a polish stopped by the integration noise of a long
         # leg (|f| ~ 1e-8 at 20 revolutions) is good enough for that
-        conv = True
-        hist.append(Step("om/accepted as guess", 1.0, 0, float(np.linalg.norm(sh_om.residual(z_om, sp))), 0.0, 0.0, tuple(z_om)))
+        f_om = sh_om.residual(z_om, sp)
+        if sh_om.last_status == 0 and np.max(np.abs(f_om)) < OM_GUESS_TOL:
+            conv = True
+            hist.append(Step("om/accepted as guess", 1.0, 0, *_norms(f_om), 0.0, tuple(z_om)))
     if not conv:
         z = np.zeros(10)
         z[-1] = leg.Lf - leg.L0
@@ -806,12 +808,18 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
     n = 0
     kind = None
 
-    def step(z, tf, direction, h):
-        """One predictor-corrector step of the fixed-epoch family; (z, tf, h used, newton iterations) or None."""
+    def tangent(z, tf):
+        """dz/dt_f of the fixed-epoch family at (z, tf), or None where the Jacobian is singular."""
         _, J, ftf = sh.jacobian(z, tf, with_tau=True, dsp=1.0)
         try:
-            dz = _solve(J, -ftf)
+            return _solve(J, -ftf)
         except np.linalg.LinAlgError:
+            return None
+
+    def step(z, tf, direction, h, dz=None):
+        """One predictor-corrector step of the fixed-epoch family; (z, tf, h used, newton iterations) or None."""
+        dz = tangent(z, tf) if dz is None else dz
+        if dz is None:
             return None
         while h >= hmin:
             tn = tf + direction * h
@@ -824,8 +832,9 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
     if nearest:
         # start at the nearest local minimum of |p_t|: probe both sides first
         side = []
+        dz0 = tangent(z, tf)
         for d in (-1.0, 1.0):
-            r = step(z, tf, d, h)
+            r = step(z, tf, d, h, dz0) if dz0 is not None else None
             if r is None:
                 return z, tf * sc.tu, None, p0, f"arrival-time continuation stalled at t_f = {tf * sc.tu:.6g} s", n
             side.append((r[1], sh.final_state(r[0], r[1])[D.I_PT], r[0]))
@@ -865,7 +874,8 @@ def release_arrival_time(leg: LegSpec, z, sp=1.0, rtol=1e-11, history=None, tol=
         zf, conv, _, nrm = newton(fine, zf, sp, tol=1e-10, stage="arrival time/free", history=hist)
         if not conv:
             return z, tf * sc.tu, None, p2, f"free-arrival Newton failed (|f| = {nrm:.3g})", n
-        return zf, float(fine.final_state(zf, sp)[D.I_T] * sc.tu), "free", float(fine.final_state(zf, sp)[D.I_PT]), "converged", n
+        yf = fine.final_state(zf, sp)
+        return zf, float(yf[D.I_T] * sc.tu), "free", float(yf[D.I_PT]), "converged", n
     (ta, pa, _), (tb, pb, zb), (tc, pc, _) = pts[-3], pts[-2], pts[-1]
     # vertex of the parabola through (t, p_t) at the three points
     den = (ta - tb) * (ta - tc) * (tb - tc)
