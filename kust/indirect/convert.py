@@ -1,0 +1,365 @@
+"""From an impulsive tour to a bounded-thrust trajectory (Grigoriev & Zapletin 2009, second half).
+
+The stages, each a continuation of the multipoint boundary-value problem (:mod:`kust.indirect.bvp`) with
+adaptive steps, every Newton and continuation step recorded:
+
+1. ``relax``: eps = 0, the impulsive tour itself (exact; :mod:`kust.indirect.guess`);
+2. ``eps``: eps 0 -> 1 under the quadratic functional: the impulses become energy-optimal thrust, the flyby
+   epochs free;
+3. ``eta``: the launch v_inf turned onto the primer (the transversality condition of |v_inf| = its bound);
+4. ``gamma``: the control law T = Tmax gamma arctan(chi/gamma), continued in beta = 1/gamma from 0 (the
+   quadratic law) to pi/2 (gamma = 2/pi, T < Tmax everywhere);
+5. ``s``: T = Tmax gamma arctan(chi^s/gamma), s 1 -> 2.5 (closer to bang-bang, less propellant).
+
+A flyby the bounded law cannot pass (the ``gamma`` stage stops short) is found from the thrust demand: the
+leg whose largest chi is highest at the last solution reached is saturated; of the flybys at its ends the
+one whose removal costs the impulsive tour least (re-timed by :func:`kust.tour.optimize.optimize_epochs`)
+is dropped, with the reason recorded, and the conversion starts again from the reduced tour.
+
+Units: km, km/s, kg, N, MJD in the results; the scaled units of ``dynamics`` inside.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import bodies as Bd
+from .. import constants as C
+from ..shooting import Step, continuation, newton
+from ..tour.model import Event, Tour
+from ..tour.optimize import optimize_epochs
+from . import bvp
+from . import dynamics as D
+from .guess import MAX_ARC_DAYS, tour_spec
+
+BETA_BOUNDED = math.pi / 2.0
+"""beta = 1/gamma at gamma = 2/pi, where the arctan law guarantees T < Tmax."""
+S_FINAL = 2.5
+ROW_DAYS = 0.25
+"""Spacing of the rows of a written trajectory: the thrust is linear between rows, and at this spacing the
+interpolation error of the s = 2.5 law stays far inside the file's defect tolerances."""
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """One stage of a conversion: the parameter's path, how far it got, and its cost."""
+
+    name: str
+    param: str
+    start: float
+    target: float
+    reached: float
+    success: bool
+    n_steps: int
+    nit: int
+    nfev: int
+    njev: int
+    message: str
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class Drop:
+    """A flyby dropped by the conversion, and why."""
+
+    body: str
+    mjd: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class Conversion:
+    """Result of :func:`convert_tour` (scipy's OptimizeResult habit: failure is a result, not an exception).
+
+    ``tour`` is the tour actually converted (the input less the dropped flybys), ``events`` its events at
+    the converged epochs. ``z``, ``spec`` and ``settings`` reproduce the trajectory (:func:`solution_rows`)."""
+
+    success: bool
+    status: int
+    message: str
+    tour: Tour
+    K_before: int
+    K: int
+    events: tuple
+    launch_mjd: float
+    vinf_kms: tuple
+    final_mass_kg: float
+    impulsive_mass_kg: float
+    dropped: tuple
+    stages: tuple
+    history: tuple = field(repr=False)
+    nit: int = 0
+    nfev: int = 0
+    njev: int = 0
+    wall_s: float = 0.0
+    integration_s: float = 0.0
+    max_thrust_n: float = math.nan
+    z: np.ndarray | None = field(default=None, repr=False, compare=False)
+    spec: bvp.TourSpec | None = field(default=None, repr=False, compare=False)
+    settings: bvp.Settings | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def flybys(self) -> int:
+        return self.K - 1
+
+
+class _Progress:
+    """Counts over all stages and the optional step callback."""
+
+    def __init__(self, on_step, history):
+        self.on_step = on_step
+        self.history = history
+        self.integration_s = 0.0
+
+    def absorb(self, steps, problem=None):
+        for s in steps:
+            self.history.append(s)
+            if self.on_step is not None:
+                self.on_step(s)
+        if problem is not None:
+            self.integration_s += problem.time_integration
+            problem.time_integration = 0.0
+
+
+def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
+    t0 = time.perf_counter()
+    res = continuation(problem, z, p0, p1, homotopy=False, tol=tol, stage=name, **kw)
+    progress.absorb(res.history, problem)
+    out = StageOutcome(name, problem.settings.param, p0, p1, float(res.param), bool(res.success), int(res.n_steps),
+                       sum(1 for s in res.history if s.iteration > 0), int(res.nfev), int(res.njev), res.message,
+                       time.perf_counter() - t0)
+    return res, out
+
+
+def leg_demand(problem: bvp.MultipointProblem, z, n_per_arc=40):
+    """Largest chi = |p_v| m / m0 on each leg (K,) at the point z: where the thrust law is pushed hardest."""
+    L = problem.layout
+    st = problem.settings
+    K = problem.spec.K
+    out = np.zeros(K)
+    for j, (kind, k, frac, e) in enumerate(L.nodes):
+        y = _arc_samples(problem, z, j, n_per_arc)
+        chi = np.linalg.norm(y[:, 10:13], axis=1) * y[:, 6]
+        out[k - 1] = max(out[k - 1], float(np.max(chi)))
+    return out
+
+
+def _arc_samples(problem, z, j, n):
+    ta, _ = problem.node_time(z, j)
+    tb, _ = problem.arc_end_time(z, j)
+    return _arc_rows(problem, z, j, np.linspace(float(ta), float(tb), n))
+
+
+def _arc_rows(problem, z, j, ts):
+    st = problem.settings
+    cst = problem._settings_cols(st, 1, -1)
+    u = z[problem.layout.u_slices[j]]
+    Y0 = problem.start_state(j, u[None, :].astype(complex), np.array([ts[0]], dtype=complex), cst)[0]
+    out = np.zeros((len(ts), D.NY))
+    status = D.sample(Y0, np.asarray(ts, dtype=float), st.law, complex(st.beta), complex(st.s), st.rtol, st.atol,
+                      st.max_steps, out)
+    if status:
+        raise RuntimeError(f"arc {j} did not integrate (status {status})")
+    return out
+
+
+def _final_state(problem, z):
+    L = problem.layout
+    j = len(L.nodes) - 1
+    ta, _ = problem.node_time(z, j)
+    tb, _ = problem.arc_end_time(z, j)
+    return _arc_rows(problem, z, j, np.array([float(ta), float(tb)]))[-1]
+
+
+def _drop_candidates(tour: Tour, leg: int):
+    """Flyby events (indices into tour.events) at the ends of leg ``leg`` (1-based)."""
+    cand = []
+    for e in (leg - 1, leg):  # event indices 1..K in the problem's numbering
+        if 1 <= e <= len(tour.events) - 1:
+            cand.append(e - 1)
+    return cand
+
+
+def _without(tour: Tour, i: int) -> Tour:
+    events = tuple(ev for k, ev in enumerate(tour.events) if k != i)
+    return Tour(tour.launch_mjd, events, None)
+
+
+def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9, free_launch_direction=True,
+                 on_step=None, table=None, max_steps=200) -> Conversion:
+    """Convert ``tour`` to a bounded-thrust trajectory (module docstring). Never raises on a tour that cannot
+    be flown: the result says how far it got."""
+    t_start = time.perf_counter()
+    table = table or Bd.gtoc4_with_earth()
+    history: list[Step] = []
+    progress = _Progress(on_step, history)
+    stages: list[StageOutcome] = []
+    dropped: list[Drop] = []
+    K_before = len(tour.events)
+    current = tour
+
+    def finish(success, status, message, problem=None, z=None, spec=None, imp_mass=math.nan):
+        nfev = sum(s.nfev for s in stages)
+        njev = sum(s.njev for s in stages)
+        nit = sum(s.nit for s in stages)
+        events, launch_mjd, vinf, mass, tmax = (), current.launch_mjd, (math.nan,) * 3, math.nan, math.nan
+        if problem is not None and z is not None:
+            events, launch_mjd, vinf = _events_at(problem, z, current)
+            mass = float(_final_state(problem, z)[6] * D.M0_KG)
+            tmax = max_thrust(problem, z)
+        return Conversion(success, status, message, current, K_before, len(current.events), events, launch_mjd, vinf, mass,
+                          imp_mass, tuple(dropped), tuple(stages), tuple(history), nit, nfev, njev,
+                          time.perf_counter() - t_start, progress.integration_s, tmax, z, spec,
+                          problem.settings if problem is not None else None)
+
+    while True:
+        spec, z, ev = tour_spec(current, max_arc_days=max_arc_days, table=table)
+        imp_mass = ev.final_mass_kg
+        prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_QUADRATIC, eps=0.0, param="eps"))
+        t0 = time.perf_counter()
+        res = newton(prob, z, 0.0, tol=tol, stage="relax")
+        progress.absorb(res.history, prob)
+        stages.append(StageOutcome("relax", "eps", 0.0, 0.0, 0.0, res.success, 0, res.nit, res.nfev, res.njev, res.message,
+                                   time.perf_counter() - t0))
+        if not res.success:
+            return finish(False, 2, f"the impulsive tour does not solve the relaxed problem: {res.message}", imp_mass=imp_mass)
+        z = res.x
+        res, out = _run_stage("eps", prob, z, 0.0, 1.0, progress, tol, max_steps=max_steps)
+        stages.append(out)
+        if not res.success:
+            return finish(False, 3, f"the energy-optimal problem did not converge: {res.message}", prob, z, spec, imp_mass)
+        z = res.x
+        eta = 0.0
+        if free_launch_direction:
+            prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_QUADRATIC, eps=1.0, eta=0.0, param="eta"))
+            res, out = _run_stage("eta", prob, z, 0.0, 1.0, progress, tol, max_steps=max_steps)
+            stages.append(out)
+            if res.success:  # else keep the tour's launch direction
+                z, eta = res.x, 1.0
+        prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=0.0, s=1.0, param="beta"))
+        res, out = _run_stage("gamma", prob, z, 0.0, BETA_BOUNDED, progress, tol, max_steps=max_steps, dstep0=0.2, dstep_min=1e-3)
+        stages.append(out)
+        if res.success:
+            z = res.x
+            prob.settings = prob.settings.with_param(BETA_BOUNDED)
+            break
+        # a strained flyby: find the saturated leg at the last point reached and drop a flyby next to it
+        reached = float(res.param)
+        zr = res.x
+        probr = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=reached, s=1.0, param="beta"))
+        try:
+            demand = leg_demand(probr, zr)
+        except RuntimeError:
+            demand = np.zeros(spec.K)
+        order = np.argsort(-demand)
+        choice = None
+        for leg in order[:2] + 1:
+            best = None
+            for i in _drop_candidates(current, int(leg)):
+                opt = optimize_epochs(_without(current, i))
+                if opt.evaluation.status == 0 and (best is None or opt.total_dv_kms < best[1].total_dv_kms):
+                    best = (i, opt)
+            if best is not None:
+                choice = (int(leg), best)
+                break
+        if choice is None or len(dropped) >= max_drops:
+            why = "no flyby left to drop" if choice is None else f"{max_drops} flybys dropped already"
+            return finish(False, 4, f"the bounded-thrust continuation stopped at gamma = {1 / max(reached, 1e-300):.4g} and {why}",
+                          probr, zr, spec, imp_mass)
+        leg, (i, opt) = choice
+        names = (Bd.EARTH,) + current.bodies
+        ev_drop = current.events[i]
+        dropped.append(Drop(ev_drop.body, ev_drop.mjd,
+                            f"the gamma continuation stopped at gamma = {1 / max(reached, 1e-300):.4g}: leg {leg} "
+                            f"({names[leg - 1]} -> {names[leg]}) saturated (largest chi {demand[leg - 1]:.3g}); dropping "
+                            f"{ev_drop.body} costs the impulsive tour least (re-timed total dv {opt.total_dv_kms:.4f} km/s)"))
+        current = opt.tour
+    if s_final != 1.0:
+        prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=1.0, param="s"))
+        res, out = _run_stage("s", prob, z, 1.0, s_final, progress, tol, max_steps=max_steps)
+        stages.append(out)
+        if res.success:
+            z = res.x
+            prob.settings = prob.settings.with_param(s_final)
+    return finish(True, 0, "converged" if stages[-1].success else f"converged at s = 1 ({stages[-1].message})", prob, z, spec,
+                  imp_mass)
+
+
+def _events_at(problem, z, tour: Tour):
+    L = problem.layout
+    spec = problem.spec
+    events = []
+    for e in range(1, spec.K + 1):
+        t = float(L.event_time(z, e, problem.t0))
+        ev = tour.events[e - 1]
+        events.append(Event(ev.body, spec.t_ref_mjd + t * D.TU_DAYS, ev.kind))
+    y0 = _arc_rows(problem, z, 0, np.array([float(problem.t0[0]), float(problem.t0[0])]))[0]
+    _, vE = problem.table.state_at(problem.idx[:1], np.array([spec.t_ref_mjd + problem.t0[0] * D.TU_DAYS]))
+    vinf = y0[3:6] * D.VU_KMS - vE[0]
+    return tuple(events), spec.t_ref_mjd + float(problem.t0[0]) * D.TU_DAYS, tuple(map(float, vinf))
+
+
+def max_thrust(problem, z, n_per_arc=60):
+    st = problem.settings
+    worst = 0.0
+    for j in range(len(problem.layout.nodes)):
+        y = _arc_samples(problem, z, j, n_per_arc)
+        worst = max(worst, float(np.max(np.linalg.norm(D.thrust_newtons(y, st.law, st.beta, st.s), axis=1))))
+    return worst
+
+
+def solution_rows(conv: Conversion, row_days=ROW_DAYS) -> np.ndarray:
+    """The trajectory as rows (mjd, r km, v km/s, m kg, T N): every arc sampled at most ``row_days`` apart,
+    a row at launch and at every event epoch (the arcs start and end there)."""
+    if conv.z is None:
+        raise ValueError("the conversion has no trajectory")
+    problem = bvp.MultipointProblem(conv.spec, conv.settings)
+    z = conv.z
+    st = problem.settings
+    parts = []
+    n_nodes = len(problem.layout.nodes)
+    for j in range(n_nodes):
+        ta, _ = problem.node_time(z, j)
+        tb, _ = problem.arc_end_time(z, j)
+        ta, tb = float(ta), float(tb)
+        n = max(1, int(math.ceil((tb - ta) * D.TU_DAYS / row_days - 1e-9)))
+        ts = ta + (tb - ta) * np.arange(n + 1) / n
+        y = _arc_rows(problem, z, j, ts)
+        if j + 1 < n_nodes:
+            ts, y = ts[:-1], y[:-1]  # the next arc starts here
+        T = D.thrust_newtons(y, st.law, st.beta, st.s)
+        rows = np.column_stack([conv.spec.t_ref_mjd + ts * D.TU_DAYS, y[:, 0:3] * D.DU_KM, y[:, 3:6] * D.VU_KMS,
+                                y[:, 6] * D.M0_KG, T])
+        parts.append(rows)
+    return np.vstack(parts)
+
+
+def solution_summary(conv: Conversion) -> dict:
+    """The ``kust.solution/1`` summary of a conversion (without the validation, added by the writer's caller)."""
+    return {
+        "format": "kust.solution/1",
+        "problem": "gtoc4",
+        "K": conv.K,
+        "flybys": conv.K - 1,
+        "final_mass_kg": conv.final_mass_kg,
+        "launch": {"mjd": conv.launch_mjd, "vinf_kms": list(conv.vinf_kms)},
+        "events": [{"body": e.body, "mjd": e.mjd, "kind": e.kind} for e in conv.events],
+        "dropped": [{"body": d.body, "mjd": d.mjd, "reason": d.reason} for d in conv.dropped],
+        "conversion": {
+            "K_before": conv.K_before,
+            "impulsive_final_mass_kg": conv.impulsive_mass_kg,
+            "max_thrust_N": conv.max_thrust_n,
+            "law": {"kind": "arctan", "gamma": 1.0 / conv.settings.beta if conv.settings and conv.settings.beta else None,
+                    "s": conv.settings.s if conv.settings else None},
+            "stages": [s.__dict__ for s in conv.stages],
+            "newton_iterations": conv.nit,
+            "residual_evaluations": conv.nfev,
+            "jacobian_evaluations": conv.njev,
+            "wall_s": conv.wall_s,
+            "integration_s": conv.integration_s,
+        },
+    }
