@@ -234,7 +234,12 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
             return finish(False, 3, f"the energy-optimal problem did not converge: {res.message}", prob, z, spec, imp_mass)
         z = res.x
         eta = 0.0
-        if free_launch_direction:
+        pv0 = z[prob.layout.u_slices[0]][3:6]
+        if free_launch_direction and float(pv0 @ spec.vinf) <= 0.0:
+            # the primer opposes the launch v_inf: the |v_inf| bound is not active, keep the tour's direction
+            stages.append(StageOutcome("eta", "eta", 0.0, 1.0, 0.0, False, 0, 0, 0, 0,
+                                       "skipped: the primer at launch opposes v_inf (the |v_inf| bound is inactive)", 0.0))
+        elif free_launch_direction:
             prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_QUADRATIC, eps=1.0, eta=0.0, param="eta"))
             res, out = _run_stage("eta", prob, z, 0.0, 1.0, progress, tol, max_steps=max_steps)
             stages.append(out)

@@ -1,0 +1,93 @@
+"""kust.indirect.convert and `kust shoot`: tours converted end to end and validated independently."""
+
+import json
+
+import numpy as np
+import pytest
+
+from kust.cli import main
+from kust.indirect.convert import convert_tour, solution_rows, solution_summary
+from kust.solution import read_solution, validate_solution, write_solution
+from kust.tour.cli import example_tours
+from kust.tour.evaluate import evaluate_tour
+from kust.tour.model import Event, Tour, read_tour
+
+
+@pytest.fixture(scope="module")
+def converted():
+    tour = read_tour(example_tours()["lowthrust"])
+    steps = []
+    conv = convert_tour(tour, on_step=steps.append)
+    return tour, conv, steps
+
+
+def test_lowthrust_example_converts_through_every_stage(converted):
+    tour, conv, steps = converted
+    assert conv.success, conv.message
+    assert [s.name for s in conv.stages] == ["relax", "eps", "eta", "gamma", "s"]
+    assert all(s.success for s in conv.stages)
+    assert conv.K == conv.K_before == 2 and not conv.dropped
+    assert conv.settings.s == 2.5 and conv.settings.beta == pytest.approx(np.pi / 2)
+    assert conv.nit < 200 and conv.njev < 150  # bounded work, not wall time
+    assert 0 < conv.max_thrust_n < 0.135
+    # the conversion costs propellant over the impulsive tour, but not much
+    assert conv.final_mass_kg < conv.impulsive_mass_kg
+    assert conv.impulsive_mass_kg - conv.final_mass_kg < 0.2 * (1500 - conv.impulsive_mass_kg)
+    assert steps and {s.stage for s in steps} >= {"eps", "gamma", "s"}
+    assert len(conv.history) == len(steps)
+
+
+def test_solution_passes_the_independent_validator(converted, tmp_path):
+    _, conv, _ = converted
+    rows = solution_rows(conv)
+    write_solution(tmp_path, rows, solution_summary(conv))
+    report = validate_solution(tmp_path)
+    assert report.ok, report.format()
+    sol = read_solution(tmp_path)
+    assert sol.summary["K"] == 2 and sol.summary["final_mass_kg"] == pytest.approx(rows[-1, 7])
+    assert np.diff(rows[:, 0]).max() <= 1.0
+
+
+def test_strained_flyby_is_dropped_with_its_reason():
+    # a flyby of 2006KY67 36.5 d before 163364 needs a 1.12 km/s impulse: more than 0.135 N can give there
+    tour = Tour(59207.70656821053, (Event("2006KY67", 59341.355019034556, "flyby"), Event("163364", 59377.905414098386, "flyby"),
+                                    Event("2004JN1", 59599.19593598942, "rendezvous")))
+    assert evaluate_tour(tour).status == 0
+    conv = convert_tour(tour)
+    assert conv.success, conv.message
+    assert [d.body for d in conv.dropped] == ["2006KY67"]
+    assert "saturated" in conv.dropped[0].reason and "gamma" in conv.dropped[0].reason
+    assert conv.K == 2 and conv.K_before == 3
+    gamma_stages = [s for s in conv.stages if s.name == "gamma"]
+    assert not gamma_stages[0].success and gamma_stages[-1].success
+
+
+def test_a_tour_without_flybys_to_drop_fails_as_a_result():
+    tour = read_tour(example_tours()["example"])
+    conv = convert_tour(tour, max_drops=0)
+    assert not conv.success and conv.status == 4
+    assert "gamma" in conv.message
+
+
+def test_kust_shoot_writes_a_validated_solution(tmp_path, capsys):
+    out = tmp_path / "sol"
+    hist = tmp_path / "steps.jsonl"
+    rc = main(["shoot", "--example", "--out", str(out), "--history", str(hist), "--json"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert json.loads(printed[printed.index("{"):]) == summary
+    assert summary["format"] == "kust.solution/1" and summary["K"] == 2
+    assert summary["validation"]["ok"] is True
+    lines = hist.read_text().splitlines()
+    assert lines and {json.loads(x)["stage"] for x in lines} >= {"eps", "gamma", "s"}
+    assert main(["validate", str(out)]) == 0
+    # a second run into the same directory refuses
+    assert main(["shoot", "--example", "--out", str(out)]) == 2
+
+
+def test_kust_shoot_bad_input(tmp_path, capsys):
+    assert main(["shoot", str(tmp_path / "missing.json"), "--out", str(tmp_path / "o")]) == 2
+    assert "missing.json" in capsys.readouterr().err
+    assert main(["shoot", "--example", "nosuch", "--out", str(tmp_path / "o")]) == 2
+    assert main(["shoot", "--example", "--s-final", "9", "--out", str(tmp_path / "o")]) == 2
