@@ -62,7 +62,8 @@ def load_profile(profile: str) -> dict:
 class _Progress:
     """One line of progress from the coordinator's heartbeats (tasks done) and the run's messages."""
 
-    def __init__(self, stream, n_tasks: int, enabled: bool):
+    def __init__(self, stream, n_tasks: int, enabled: bool, role: str = "screener"):
+        self.role = role
         self.stream = stream
         self.n_tasks = n_tasks
         self.enabled = enabled
@@ -84,7 +85,8 @@ class _Progress:
         if fin is not None and "done" in fin.summary:
             done = fin.summary["done"]
         alive = sum(1 for i in swarm.worker_ids() if i in swarm.alive)
-        line = f"stage 1: {done}/{self.n_tasks} tasks done, {alive} screener(s) alive, {time.monotonic() - t0:.1f} s"
+        what = "stage 1" if self.role == "screener" else "shooting"
+        line = f"{what}: {done}/{self.n_tasks} tasks done, {alive} {self.role}(s) alive, {time.monotonic() - t0:.1f} s"
         now = time.monotonic()
         if self.tty:
             self.stream.write("\r" + line.ljust(72) + ("\n" if final else ""))
@@ -97,8 +99,9 @@ class _Progress:
 
 
 def run_job(profile: str = "full", workers: int | None = None, out=None, record=None, run_id: str | None = None,
-            quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0) -> int:
-    """Run stage one on a local swarm; returns the exit code (0: ok, 1: the run failed or a node died)."""
+            quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None) -> int:
+    """Run stage one on a local swarm (or, with ``tours``, the low-thrust conversion of those tour files on
+    shooter nodes); returns the exit code (0: ok, 1: the run failed or a node died)."""
     stream = stream or sys.stdout
     prof = load_profile(profile)
     n_workers = int(workers or prof["workers"])
@@ -116,20 +119,30 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
     n_tasks = len(screening.make_tasks(grid))
     coord_opts = {**prof["coordinator"], "profile": prof["name"], "out_dir": str(out), "require_recorder": True}
     log_path = out / "nodes.log"
-    if not quiet:
+    role = "screener"
+    if tours:
+        from kust.tour.model import read_tour
+
+        docs = [read_tour(p).to_dict() for p in tours]
+        coord_opts["shoot"] = {"tours": docs}
+        role, n_tasks, size = "shooter", len(docs), None
+        if not quiet:
+            stream.write(f"kust run {run_id}: low-thrust conversion of {len(docs)} tour(s) on {n_workers} shooter(s)\n")
+            stream.flush()
+    elif not quiet:
         stream.write(f"kust run {run_id}: profile {prof['name']} ({prof['path']})\n"
                      f"  stage 1: {size['n_problems']} Lambert problems ({size['n_bodies']} asteroids x "
                      f"{size['n_launch']} launch epochs x {size['n_tof']} times of flight) in {n_tasks} tasks, "
                      f"{n_workers} screener(s)\n")
         stream.flush()
-    progress = _Progress(stream, n_tasks, not quiet)
+    progress = _Progress(stream, n_tasks, not quiet, role)
     t0 = time.monotonic()
     finished = None
     problems: list[str] = []
     with open(log_path, "w", encoding="utf-8") as log_fh:
         tee = _Tee(log_fh, sys.stderr if verbose else None)
-        swarm = LocalSwarm(run_id, workers={"screener": n_workers}, coordinator_options=coord_opts,
-                           worker_options=prof["screener"], recorder_out=record, recorder_options=prof["recorder"],
+        swarm = LocalSwarm(run_id, workers={role: n_workers}, coordinator_options=coord_opts,
+                           worker_options=prof["screener"] if role == "screener" else {}, recorder_out=record, recorder_options=prof["recorder"],
                            log_stream=tee)
         try:
             with swarm:
@@ -171,8 +184,20 @@ def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size
         w(f"kust run {run_id}: did not finish ({elapsed:.1f} s)\n")
     else:
         s = finished.summary
-        w(f"kust run {run_id}: stage 1 {finished.status} in {elapsed:.1f} s with {n_workers} screener(s)\n")
-        if finished.status == "ok":
+        shooting = size is None
+        what, who = ("shooting", "shooter") if shooting else ("stage 1", "screener")
+        w(f"kust run {run_id}: {what} {finished.status} in {elapsed:.1f} s with {n_workers} {who}(s)\n")
+        if finished.status == "ok" and shooting:
+            for t in s["tasks"]:
+                drops = f", dropped {', '.join(t['dropped'])}" if t["dropped"] else ""
+                mass = f"{t['final_mass_kg']:.3f} kg" if t["final_mass_kg"] is not None else "-"
+                w(f"  {t['task_id']}  K {t['K_before']} -> {t['K']}  {mass}  {'valid' if t['valid'] else 'NOT valid'}{drops}\n")
+            if s["best"] is None:
+                w("  no tour gave a validated solution\n")
+            else:
+                w(f"  best              {s['best']}: K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n")
+            w(f"  digest            {s['digest']}\n")
+        elif finished.status == "ok":
             w(f"  Lambert problems  {s['n_problems']} ({size['n_bodies']} asteroids x {size['n_launch']} launch epochs x {size['n_tof']} tofs)\n")
             w(f"  kept transfers    {s['n_kept']} (shortest tof with |v_inf| <= 4.1 km/s per asteroid and launch epoch; "
               f"{s['n_bodies_reached']} asteroids reached)\n")

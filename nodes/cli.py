@@ -37,6 +37,9 @@ def register_run(parser):
     parser.add_argument("--run", dest="run_id", default=None, help="run id (default: run-<time>-<random>)")
     parser.add_argument("--quiet", action="store_true", help="no progress, no summary unless the run fails")
     parser.add_argument("--verbose", action="store_true", help="stream the nodes' logs to stderr (they always go to DIR/nodes.log)")
+    parser.add_argument("--tours", nargs="+", metavar="TOUR.json", default=None,
+                        help="instead of stage one, convert these impulsive tours to low thrust on shooter nodes (one per "
+                             "worker) and keep the best validated solution in DIR/solution/")
     parser.set_defaults(func=_run)
 
 
@@ -46,4 +49,4 @@ def _run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
-                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout)
+                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours)

@@ -442,6 +442,7 @@ class Node:
 ROLES = {
     "coordinator": "nodes.coordinator",
     "screener": "nodes.screener",
+    "shooter": "nodes.shooter",
     "recorder": "nodes.recorder",
 }
 """Role name -> module with ``run(cfg, stop) -> int``."""

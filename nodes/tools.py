@@ -34,6 +34,7 @@ from kust.errors import InputError
 from .recorder import RAW_ENCODING, RecordingScan, scan_recording
 
 STAGE1 = 1
+STAGE_SHOOT = 1000
 
 
 # ------------------------------------------------------------------------------------------------ loading
@@ -445,8 +446,10 @@ def verify(rec: Recording) -> Verification:
         if not configs:
             return v
     cfg = configs[0].msg.config
+    shoot_cfg = cfg.get("shoot")
+    stage_no = STAGE_SHOOT if shoot_cfg is not None else STAGE1
     finished_entries = rec.of(M.RunFinished)
-    summary_entries = [e for e in rec.of(M.StageSummary) if e.msg.stage == STAGE1]
+    summary_entries = [e for e in rec.of(M.StageSummary) if e.msg.stage == stage_no]
     # what came after the coordinator closed the stage decided nothing (late duplicates, stale failures)
     if summary_entries:
         end_index = summary_entries[0].index
@@ -462,7 +465,14 @@ def verify(rec: Recording) -> Verification:
     # the tasks the config implies
     grid = cfg.get("stage1")
     expected_tasks = None
-    if grid is None:
+    if shoot_cfg is not None:
+        from kust.indirect import stage as shooting
+
+        try:
+            expected_tasks = shooting.make_tasks(shoot_cfg.get("tours", []), {k: x for k, x in shoot_cfg.items() if k != "tours"})
+        except Exception as exc:
+            v.differ(f"RunConfig.config.shoot does not give a task list: {exc}")
+    elif grid is None:
         v.differ("RunConfig.config has no 'stage1' grid: the stage-one tasks cannot be re-derived")
     else:
         try:
@@ -480,6 +490,7 @@ def verify(rec: Recording) -> Verification:
         t = type(e.msg)
         if t in (M.Task, M.TaskResult, M.TaskFailure, M.LivelinessChange):
             events.append(e)
+    shoot_valid = {}  # task id -> the trajectory validates (shooting runs)
     issues = defaultdict(list)  # task id -> [Task]
     holder = {}  # task id -> (worker, attempt) of the current attempt, while assigned
     state = {}  # task id -> "assigned" | "pending" | "done" | "failed"
@@ -531,7 +542,7 @@ def verify(rec: Recording) -> Verification:
             if msg.task_id in accepted:
                 duplicates[msg.task_id].append(e)
                 continue
-            ok, why = _result_data_ok(msg, screening)
+            ok, why = _result_data_ok(msg, screening) if shoot_cfg is None else _shoot_data_ok(msg, expected_tasks, shoot_valid)
             if not ok:
                 v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): counted as a failure")
                 if holder.get(msg.task_id) == (msg.worker_id, msg.attempt) and state.get(msg.task_id) == "assigned":
@@ -562,7 +573,7 @@ def verify(rec: Recording) -> Verification:
     v.facts["failure_messages"] = failure_msgs
     v.facts["counted_failures"] = counted_failures
 
-    stage1_tasks = [t for t in issued_ids if issues[t][0].stage == STAGE1]
+    stage1_tasks = [t for t in issued_ids if issues[t][0].stage == stage_no]
     if expected_tasks is not None:
         exp = {t.task_id: t.params for t in expected_tasks}
         missing = [t for t in exp if t not in issues]
@@ -588,6 +599,10 @@ def verify(rec: Recording) -> Verification:
             if _normal(d.msg.data) != _normal(first.data):
                 v.differ(f"task {tid}: duplicate result from {d.msg.worker_id} (attempt {d.msg.attempt}) carries different data "
                          f"than the accepted one from {first.worker_id} (attempt {first.attempt})")
+
+    if shoot_cfg is not None:
+        _verify_shoot(rec, v, order, accepted, shoot_valid, expected_tasks, finished_entries, failure_msgs, n_withdrawals)
+        return v
 
     # the kept stage-one set
     lists = [accepted[tid].msg.data["candidates"] for tid in order if tid in accepted]
@@ -649,6 +664,58 @@ def verify(rec: Recording) -> Verification:
     return v
 
 
+def _shoot_data_ok(msg, expected_tasks, valid) -> tuple:
+    """A shooting result as the coordinator accepts it (kust.indirect.stage.check_result, validated again)."""
+    from kust.indirect import stage as shooting
+
+    params = next((t.params for t in expected_tasks or () if t.task_id == msg.task_id), None)
+    if params is None:
+        return False, f"task {msg.task_id} is not a task of the recorded tours"
+    try:
+        ok, problems = shooting.check_result(params, msg.data)
+    except Exception as exc:
+        return False, f"{type(exc).__name__}: {exc}"
+    if problems:
+        return False, "; ".join(problems)
+    valid[msg.task_id] = ok
+    return True, ""
+
+
+def _verify_shoot(rec, v, order, accepted, valid, expected_tasks, finished_entries, failure_msgs, n_withdrawals) -> None:
+    """The shooting stage re-derived: the kept solution is the best validated result (kust.indirect.stage.merge),
+    and the StageSummary and RunFinished say so."""
+    from kust.indirect import stage as shooting
+
+    results = {tid: accepted[tid].msg.data for tid in order if tid in accepted}
+    merged = shooting.merge(order, results, valid)
+    digest = shooting.digest(merged)
+    v.facts["kept"] = merged["n_valid"]
+    v.facts["digest"] = digest
+    v.facts["best"] = merged["best"]
+    summaries = [s for s in rec.messages(M.StageSummary) if s.stage == STAGE_SHOOT]
+    if len(summaries) != 1:
+        v.differ(f"expected one StageSummary for the shooting stage {STAGE_SHOOT}, got {len(summaries)}")
+    for ss in summaries[:1]:
+        derived = {"digest": digest, "n_kept": merged["n_valid"], "n_tasks": len(order), "n_results": len(accepted),
+                   "n_failures": failure_msgs, "n_reissued": n_withdrawals}
+        for name, want in derived.items():
+            if getattr(ss, name) != want:
+                v.differ(f"StageSummary stage {STAGE_SHOOT}: {name} is {getattr(ss, name)!r}, re-derived {want!r}")
+        if [_normal(dict(b)) for b in ss.best] != _normal(merged["tasks"]):
+            v.differ("StageSummary.best does not list the re-derived task outcomes")
+    for e in finished_entries[:1]:
+        fin = e.msg
+        complete = expected_tasks is not None and all(t.task_id in accepted for t in expected_tasks)
+        if fin.status == "ok" and not complete:
+            v.differ("RunFinished says 'ok' but not every task has an accepted result")
+        if complete and fin.status != "ok":
+            v.differ(f"RunFinished says {fin.status!r} but every task has an accepted result")
+        for name, want in (("best", merged["best"]), ("digest", digest), ("K", merged.get("K")),
+                           ("final_mass_kg", merged.get("final_mass_kg"))):
+            if fin.status == "ok" and fin.summary.get(name) != want:
+                v.differ(f"RunFinished.summary.{name} is {fin.summary.get(name)!r}, re-derived {want!r} (the best validated solution)")
+
+
 def _result_data_ok(msg, screening) -> tuple:
     try:
         cands = msg.data["candidates"]
@@ -670,7 +737,9 @@ def format_verify(rec: Recording, v: Verification) -> str:
             out.append("    " + tid + ": " + ", ".join(f"attempt {i['attempt']} to {i['worker_id']} ({i['cause']})" for i in items))
         out.append(f"  results accepted: {f['accepted_results']}; duplicates: {sum(f['duplicate_results'].values())}; "
                    f"failure messages: {f['failure_messages']}")
-    if "kept" in f:
+    if "best" in f:
+        out.append(f"  shooting re-derived: {f['kept']} validated solution(s), kept {f['best']}, digest {f['digest']}")
+    elif "kept" in f:
         out.append(f"  kept stage-one set re-derived: {f['kept']} transfers, digest {f['digest']}")
     for n in v.notes:
         out.append(f"  note: {n}")

@@ -1,7 +1,8 @@
 """The pull loop every worker role shares: ask for work, run the pure function, publish the result.
 
 ``serve(cfg, stop, role, kinds)`` — ``kinds`` maps a task kind to a function ``params -> dict`` (the
-TaskResult data). The loop:
+TaskResult data); a function with the attribute ``publishes = True`` is called as ``fn(params, send)`` and
+may publish messages of its own while it computes (``send(cls, **fields)``). The loop:
 
 1. query ``kust/<run>/work/<role>`` with a WorkRequest (bounded timeout);
 2. no reply (no coordinator for this run yet, or none at all) -> back off and ask again;
@@ -18,7 +19,8 @@ round trip overlaps the computation instead of adding to it; it then holds at mo
 coordinator renews the leases of every task a heartbeating worker holds, and re-issues both if it dies).
 
 Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1),
-``prefetch`` (default true).
+``prefetch`` (default true; a role with long tasks, the shooter, defaults to false so that a second
+task goes to another idle worker instead of waiting behind the first).
 """
 
 from __future__ import annotations
@@ -34,11 +36,11 @@ from .runtime import Node, NodeConfig
 _MATCH_TIMEOUT_S = 5.0
 
 
-def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup=None) -> int:
+def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup=None, prefetch_default=True) -> int:
     opts = cfg.options
     query_timeout = float(opts.get("query_timeout_s", 2.0))
     max_backoff = float(opts.get("max_backoff_s", 1.0))
-    prefetch = bool(opts.get("prefetch", True))
+    prefetch = bool(opts.get("prefetch", prefetch_default))
     with Node(cfg, stop) as node:
         log = node.log
         node.subscribe(node.key(M.RunFinished), "finished")
@@ -132,7 +134,12 @@ def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str, c
         fn = kinds.get(task.kind)
         if fn is None:
             raise ValueError(f"task kind: expected one of {sorted(kinds)}, got {task.kind!r}")
-        data = fn(dict(task.params))
+        if getattr(fn, "publishes", False):
+            # a task that reports as it goes (a shooting task's every step): fn(params, send) with
+            # send(cls, **fields) publishing a message whose header points at the Task
+            data = fn(dict(task.params), lambda cls, **fields: node.send(cls, task.id, **fields))
+        else:
+            data = fn(dict(task.params))
         elapsed = time.perf_counter() - t0
         if compute is not None:
             compute[0] += elapsed
