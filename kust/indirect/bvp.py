@@ -160,6 +160,7 @@ class MultipointProblem:
         self.n_integrations = 0
         self.time_integration = 0.0
         self._cache = {}
+        self._cols_cache = {}
 
     # ------------------------------------------------------------------ bodies
     def body(self, e, t):
@@ -179,6 +180,16 @@ class MultipointProblem:
         r, v, a = got
         ti = np.imag(t)
         return r + 1j * ti * v, v + 1j * ti * a, a
+
+    def body_cols(self, e, t):
+        """(r, v) (ncol, 3) complex of event e's body at the columns' epochs t (ncol,): the real parts of a
+        complex-step batch share one epoch, so one ephemeris evaluation serves every column."""
+        t = np.asarray(t)
+        r, v, a = self.body(e, float(np.real(t[0])))
+        if np.any(np.real(t) != np.real(t[0])):
+            raise AssertionError("columns of one arc must share the real epoch")
+        ti = np.imag(t)[:, None]
+        return r[None, :] + 1j * ti * v[None, :], v[None, :] + 1j * ti * a[None, :]
 
     # ------------------------------------------------------------------ node times
     def node_time(self, z, j):
@@ -204,10 +215,7 @@ class MultipointProblem:
         if kind == KIND_INTERIOR:
             Y[:] = u
             return Y
-        rb = np.empty((ncol, 3), dtype=complex)
-        vb = np.empty((ncol, 3), dtype=complex)
-        for c in range(ncol):
-            rb[c], vb[c], _ = self.body(e, t[c])
+        rb, vb = self.body_cols(e, t)
         Y[:, 0:3] = rb
         if kind == KIND_LAUNCH:
             vinf = self.launch_vinf(u[:, 3:6], st)
@@ -239,10 +247,7 @@ class MultipointProblem:
         if nxt is not None and nxt[0] == KIND_INTERIOR:
             return y - un
         e = nodes[j][1]  # the event this leg ends at
-        rb = np.empty((ncol, 3), dtype=complex)
-        vb = np.empty((ncol, 3), dtype=complex)
-        for c in range(ncol):
-            rb[c], vb[c], _ = self.body(e, t[c])
+        rb, vb = self.body_cols(e, t)
         dv = self.spec.dv[e - 1][None, :]
         if nxt is None:  # rendezvous
             out = np.empty((ncol, 6), dtype=complex)
@@ -260,13 +265,20 @@ class MultipointProblem:
     # ------------------------------------------------------------------ evaluation
     def _settings_cols(self, st, ncol, pcol):
         """Complex per-column law parameters; column pcol (or none if < 0) carries the parameter's step."""
-        vals = {}
-        for name in PARAMS:
-            a = np.full(ncol, complex(getattr(st, name)))
-            if name == st.param and 0 <= pcol < ncol:
-                a[pcol] += 1j * HSTEP
-            vals[name] = a
-        return _Cols(st, vals)
+        key = (st, ncol, pcol)
+        got = self._cols_cache.get(key)
+        if got is None:
+            vals = {}
+            for name in PARAMS:
+                a = np.full(ncol, complex(getattr(st, name)))
+                if name == st.param and 0 <= pcol < ncol:
+                    a[pcol] += 1j * HSTEP
+                vals[name] = a
+            got = _Cols(st, vals)
+            if len(self._cols_cache) > 64:
+                self._cols_cache.clear()
+            self._cols_cache[key] = got
+        return got
 
     def _unknowns(self, z, j):
         return z[self.layout.u_slices[j]]
@@ -411,9 +423,8 @@ class _Cols:
 
 
 def _add(rows, cols, vals, rr, cc, block):
-    R, Cc = np.meshgrid(rr, cc, indexing="ij")
-    rows.append(R.ravel())
-    cols.append(Cc.ravel())
+    rows.append(np.repeat(rr, len(cc)))
+    cols.append(np.tile(cc, len(rr)))
     vals.append(np.asarray(block, dtype=float).ravel())
 
 
