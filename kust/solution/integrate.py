@@ -24,7 +24,8 @@ from .. import constants as C
 THETA = 2.0e-3
 """Largest orbital angle (rad, circular orbit at the interval's smaller radius) swept by one RK4 substep."""
 MIN_SUBSTEPS = 4
-MAX_SUBSTEPS = 1 << 16
+MAX_SUBSTEPS = 1 << 12
+"""Enough for 2e-3 rad per substep down to about 3.5 solar radii with 1-day rows."""
 C_MS = C.GTOC4_ISP_S * C.G0
 """Exhaust velocity c = Isp g0, m/s (so that |T| in N over c in m/s is a mass rate in kg/s)."""
 
@@ -132,12 +133,13 @@ def propagate_intervals(rows, *, theta=THETA, refine=1):
     nsub = substeps(rows, theta=theta, refine=refine)
     ends = rows[:-1, 1:8].copy()
     h_s = np.diff(rows[:, 0]) * C.DAY
-    for n in np.unique(nsub):
-        if n == 0:
-            continue
-        sel = np.flatnonzero(nsub == n)
-        thrust = _LinearThrust(rows[sel, 8:11], rows[sel + 1, 8:11])
-        ends[sel] = _rk4(rows[sel, 1:7], rows[sel, 7], h_s[sel], thrust, int(n))
+    with np.errstate(all="ignore"):  # a row at the Sun's centre or with no mass gives inf/nan, which fail the check
+        for n in np.unique(nsub):
+            if n == 0:
+                continue
+            sel = np.flatnonzero(nsub == n)
+            thrust = _LinearThrust(rows[sel, 8:11], rows[sel + 1, 8:11])
+            ends[sel] = _rk4(rows[sel, 1:7], rows[sel, 7], h_s[sel], thrust, int(n))
     return ends, nsub
 
 
