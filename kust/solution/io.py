@@ -27,7 +27,7 @@ SUMMARY = "summary.json"
 EVENT_KINDS = ("flyby", "rendezvous")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Solution:
     """A low-thrust solution: ``rows`` float array (n, 11) in :data:`COLUMNS` order, the ``summary`` dict,
     and the ``directory`` it was read from (None when built in memory)."""

@@ -18,7 +18,8 @@ import numpy as np
 from .. import constants as C
 from . import integrate
 from .ephemeris import EARTH, gtoc4_lookup
-from .io import Solution, read_solution
+from ..errors import InputError
+from .io import Solution, read_solution, summary_problems
 
 EPOCH_TOL_DAYS = 1e-8
 """Two epochs closer than this (about 1 ms) are the same epoch (an event's row, the launch row)."""
@@ -306,7 +307,8 @@ def validate_solution(solution_or_directory, *, body_lookup=None) -> ValidationR
     solution_or_directory: a :class:`Solution` or a directory path (read with :func:`read_solution`,
     which raises InputError on a malformed file). body_lookup: ``callable(name, mjd) -> (r_km (3,),
     v_kms (3,))`` raising KeyError for an unknown name; default: the GTOC4 asteroids and Earth from
-    the validator's own Kepler solution. Returns a :class:`ValidationReport` (never raises on a rule).
+    the validator's own Kepler solution. Returns a :class:`ValidationReport` (never raises on a rule;
+    a summary without the keys of the format raises InputError).
     """
     sol = solution_or_directory
     if not isinstance(sol, Solution):
@@ -316,6 +318,9 @@ def validate_solution(solution_or_directory, *, body_lookup=None) -> ValidationR
     if rows.ndim != 2 or rows.shape[1] != 11 or len(rows) < 1:
         raise ValueError(f"solution rows: expected shape (n >= 1, 11), got {rows.shape}")
     summary = sol.summary
+    problem = summary_problems(summary)
+    if problem:
+        raise InputError(f"summary: {problem}")
     events = list(summary["events"])
     event_rows = _event_rows(rows[:, 0], events)
     info = {"K": len(events), "flybys": max(len(events) - 1, 0), "rows": len(rows), "final_mass_kg": float(rows[-1, 7])}

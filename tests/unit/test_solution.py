@@ -425,6 +425,11 @@ def test_malformed_input_is_one_line_naming_file_line_and_field(written, case):
     assert "\n" not in str(exc.value)
 
 
+def test_an_in_memory_solution_with_a_broken_summary(short):
+    with pytest.raises(InputError, match="summary: field 'launch': missing"):
+        validate_solution(Solution(short.rows, {k: v for k, v in short.summary.items() if k != "launch"}))
+
+
 def test_not_a_directory(tmp_path):
     with pytest.raises(InputError, match="expected a solution directory"):
         read_solution(tmp_path / "nowhere")
