@@ -115,11 +115,13 @@ class _Progress:
         self.history = history
         self.integration_s = 0.0
 
-    def absorb(self, steps, problem=None):
-        for s in steps:
-            self.history.append(s)
-            if self.on_step is not None:
-                self.on_step(s)
+    def append(self, step):
+        """Called by the solvers for every step as it is taken (the solvers' ``history``)."""
+        self.history.append(step)
+        if self.on_step is not None:
+            self.on_step(step)
+
+    def absorb(self, problem=None):
         if problem is not None:
             self.integration_s += problem.time_integration
             problem.time_integration = 0.0
@@ -127,8 +129,8 @@ class _Progress:
 
 def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
     t0 = time.perf_counter()
-    res = continuation(problem, z, p0, p1, homotopy=False, tol=tol, stage=name, **kw)
-    progress.absorb(res.history, problem)
+    res = continuation(problem, z, p0, p1, homotopy=False, tol=tol, stage=name, history=progress, **kw)
+    progress.absorb(problem)
     out = StageOutcome(name, problem.settings.param, p0, p1, float(res.param), bool(res.success), int(res.n_steps),
                        sum(1 for s in res.history if s.iteration > 0), int(res.nfev), int(res.njev), res.message,
                        time.perf_counter() - t0)
@@ -221,8 +223,8 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
         imp_mass = ev.final_mass_kg
         prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_QUADRATIC, eps=0.0, param="eps"))
         t0 = time.perf_counter()
-        res = newton(prob, z, 0.0, tol=tol, stage="relax")
-        progress.absorb(res.history, prob)
+        res = newton(prob, z, 0.0, tol=tol, stage="relax", history=progress)
+        progress.absorb(prob)
         stages.append(StageOutcome("relax", "eps", 0.0, 0.0, 0.0, res.success, 0, res.nit, res.nfev, res.njev, res.message,
                                    time.perf_counter() - t0))
         if not res.success:
