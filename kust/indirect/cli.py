@@ -19,6 +19,9 @@ def register(parser):
     src.add_argument("tour", nargs="?", metavar="TOUR.json", help="tour file")
     src.add_argument("--example", nargs="?", const="lowthrust", metavar="NAME", help="a shipped example tour (default 'lowthrust')")
     parser.add_argument("--out", metavar="DIR", required=True, help="solution directory to write (trajectory.csv, summary.json)")
+    parser.add_argument("--law", choices=("arctan", "logcos"), default="arctan",
+                        help="bounded control law: arctan (T = Tmax gamma arctan(chi^s/gamma), default) or logcos (the log-cos functional's "
+                             "bounded acceleration)")
     parser.add_argument("--s-final", type=float, default=2.5, metavar="S", help="final exponent of the law arctan(chi^s) (default 2.5; 1 stops at gamma = 2/pi)")
     parser.add_argument("--max-drops", type=int, default=8, metavar="N", help="most flybys the conversion may drop (default 8)")
     parser.add_argument("--history", metavar="FILE.jsonl", help="write every Newton and continuation step, one JSON object per line")
@@ -54,7 +57,7 @@ def _shoot(args) -> int:
             if hist is not None:
                 hist.write(json.dumps({k: v for k, v in step.as_dict().items() if k != "unknowns"}) + "\n")
 
-        conv = convert_tour(tour, s_final=args.s_final, max_drops=args.max_drops, on_step=on_step)
+        conv = convert_tour(tour, law=args.law, s_final=args.s_final, max_drops=args.max_drops, on_step=on_step)
     finally:
         if hist is not None:
             hist.close()

@@ -13,8 +13,10 @@ adaptive steps, every Newton and continuation step recorded:
 
 A flyby the bounded law cannot pass (the ``gamma`` stage stops short) is found from the thrust demand: the
 leg whose largest chi is highest at the last solution reached is saturated; of the flybys at its ends the
-one whose removal costs the impulsive tour least (re-timed by :func:`kust.tour.optimize.optimize_epochs`)
-is dropped, with the reason recorded, and the conversion starts again from the reduced tour.
+one whose removal costs the impulsive tour least (:func:`kust.tour.evaluate.evaluate_tour` at the remaining
+epochs; the flyby epochs are free in the boundary-value problem, so an impulsive re-timing, which costs a
+minute on a 48-asteroid tour, is left to it) is dropped, with the reason recorded, and the conversion starts
+again from the reduced tour.
 
 Units: km, km/s, kg, N, MJD in the results; the scaled units of ``dynamics`` inside.
 """
@@ -31,7 +33,7 @@ from .. import bodies as Bd
 from .. import constants as C
 from ..shooting import Step, continuation, newton
 from ..tour.model import Event, Tour
-from ..tour.optimize import optimize_epochs
+from ..tour.evaluate import evaluate_tour
 from . import bvp
 from . import dynamics as D
 from .guess import MAX_ARC_DAYS, tour_spec
@@ -191,10 +193,19 @@ def _without(tour: Tour, i: int) -> Tour:
     return Tour(tour.launch_mjd, events, None)
 
 
-def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9, free_launch_direction=True,
-                 on_step=None, table=None, max_steps=200) -> Conversion:
+def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9,
+                 free_launch_direction=True, on_step=None, table=None, max_steps=200) -> Conversion:
     """Convert ``tour`` to a bounded-thrust trajectory (module docstring). Never raises on a tour that cannot
-    be flown: the result says how far it got."""
+    be flown: the result says how far it got.
+
+    law: "arctan" (T = Tmax gamma arctan(chi^s/gamma), gamma -> 2/pi, then s -> ``s_final``) or "logcos"
+    (the optimal law of the log-cos functional: acceleration Tmax/m0 gamma arctan(rho/gamma), gamma -> 2/pi;
+    no s stage; T <= Tmax m/m0, so it keeps more margin than needed once propellant is spent)."""
+    if law not in ("arctan", "logcos"):
+        raise ValueError(f"law: expected 'arctan' or 'logcos', got {law!r}")
+    bounded = D.LAW_ARCTAN if law == "arctan" else D.LAW_LOGCOS
+    if law == "logcos":
+        s_final = 1.0
     t_start = time.perf_counter()
     table = table or Bd.gtoc4_with_earth()
     history: list[Step] = []
@@ -247,7 +258,7 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
             stages.append(out)
             if res.success:  # else keep the tour's launch direction
                 z, eta = res.x, 1.0
-        prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=0.0, s=1.0, param="beta"))
+        prob = bvp.MultipointProblem(spec, bvp.Settings(law=bounded, eps=1.0, eta=eta, beta=0.0, s=1.0, param="beta"))
         res, out = _run_stage("gamma", prob, z, 0.0, BETA_BOUNDED, progress, tol, max_steps=max_steps, dstep0=0.2, dstep_min=1e-3)
         stages.append(out)
         if res.success:
@@ -257,7 +268,7 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
         # a strained flyby: find the saturated leg at the last point reached and drop a flyby next to it
         reached = float(res.param)
         zr = res.x
-        probr = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=reached, s=1.0, param="beta"))
+        probr = bvp.MultipointProblem(spec, bvp.Settings(law=bounded, eps=1.0, eta=eta, beta=reached, s=1.0, param="beta"))
         try:
             demand = leg_demand(probr, zr)
         except RuntimeError:
@@ -267,9 +278,10 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
         for leg in order[:2] + 1:
             best = None
             for i in _drop_candidates(current, int(leg)):
-                opt = optimize_epochs(_without(current, i))
-                if opt.evaluation.status == 0 and (best is None or opt.total_dv_kms < best[1].total_dv_kms):
-                    best = (i, opt)
+                cand = _without(current, i)
+                ev_c = evaluate_tour(cand, table=table)
+                if ev_c.status == 0 and (best is None or ev_c.total_dv_kms < best[1].total_dv_kms):
+                    best = (i, ev_c)
             if best is not None:
                 choice = (int(leg), best)
                 break
@@ -283,7 +295,7 @@ def convert_tour(tour: Tour, *, s_final=S_FINAL, max_drops=8, max_arc_days=MAX_A
         dropped.append(Drop(ev_drop.body, ev_drop.mjd,
                             f"the gamma continuation stopped at gamma = {1 / max(reached, 1e-300):.4g}: leg {leg} "
                             f"({names[leg - 1]} -> {names[leg]}) saturated (largest chi {demand[leg - 1]:.3g}); dropping "
-                            f"{ev_drop.body} costs the impulsive tour least (re-timed total dv {opt.total_dv_kms:.4f} km/s)"))
+                            f"{ev_drop.body} costs the impulsive tour least (total dv {opt.total_dv_kms:.4f} km/s)"))
         current = opt.tour
     if s_final != 1.0:
         prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=1.0, param="s"))
@@ -360,7 +372,8 @@ def solution_summary(conv: Conversion) -> dict:
             "K_before": conv.K_before,
             "impulsive_final_mass_kg": conv.impulsive_mass_kg,
             "max_thrust_N": conv.max_thrust_n,
-            "law": {"kind": "arctan", "gamma": 1.0 / conv.settings.beta if conv.settings and conv.settings.beta else None,
+            "law": {"kind": {D.LAW_ARCTAN: "arctan", D.LAW_LOGCOS: "logcos"}.get(conv.settings.law, "quadratic") if conv.settings else None,
+                    "gamma": 1.0 / conv.settings.beta if conv.settings and conv.settings.beta else None,
                     "s": conv.settings.s if conv.settings else None},
             "stages": [s.__dict__ for s in conv.stages],
             "newton_iterations": conv.nit,

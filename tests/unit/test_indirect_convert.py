@@ -91,3 +91,14 @@ def test_kust_shoot_bad_input(tmp_path, capsys):
     assert "missing.json" in capsys.readouterr().err
     assert main(["shoot", "--example", "nosuch", "--out", str(tmp_path / "o")]) == 2
     assert main(["shoot", "--example", "--s-final", "9", "--out", str(tmp_path / "o")]) == 2
+
+
+def test_logcos_law_converts_and_validates(tmp_path):
+    conv = convert_tour(read_tour(example_tours()["lowthrust"]), law="logcos")
+    assert conv.success, conv.message
+    assert [s.name for s in conv.stages][-1] == "gamma" and conv.settings.law == 2
+    rows = solution_rows(conv)
+    # the log-cos law bounds the acceleration: T <= Tmax m / m0 at every row
+    assert np.all(np.linalg.norm(rows[:, 8:11], axis=1) <= 0.135 * rows[:, 7] / 1500 * (1 + 1e-9))
+    write_solution(tmp_path, rows, solution_summary(conv))
+    assert validate_solution(tmp_path).ok
