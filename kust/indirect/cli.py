@@ -88,5 +88,5 @@ def _shoot(args) -> int:
 def _print_stages(conv):
     for s in conv.stages:
         print(f"  stage {s.name:<6} {s.param:<4} {s.start:.4g} -> {s.reached:.4g} (target {s.target:.4g})  "
-              f"{'ok ' if s.success else 'FAIL'} {s.n_steps:3d} steps {s.nit:4d} Newton its {s.wall_s:6.2f} s  {s.message}",
+              f"{'ok  ' if s.success else 'skip' if s.message.startswith('skipped') else 'FAIL'} {s.n_steps:3d} steps {s.nit:4d} Newton its {s.wall_s:6.2f} s  {s.message}",
               flush=True)
