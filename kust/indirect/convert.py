@@ -41,6 +41,9 @@ from .guess import MAX_ARC_DAYS, tour_spec
 BETA_BOUNDED = math.pi / 2.0
 """beta = 1/gamma at gamma = 2/pi, where the arctan law guarantees T < Tmax."""
 S_FINAL = 2.5
+GAMMA_DSTEP_MIN = 0.01
+"""Smallest step of the gamma continuation (in its path parameter, 0..1): a stage that needs smaller steps
+is stopped by a saturated leg, and finding that out sooner leaves more time for the reduced tour."""
 ROW_DAYS = 0.25
 """Spacing of the rows of a written trajectory: the thrust is linear between rows, and at this spacing the
 interpolation error of the s = 2.5 law stays far inside the file's defect tolerances."""
@@ -259,7 +262,7 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_
             if res.success:  # else keep the tour's launch direction
                 z, eta = res.x, 1.0
         prob = bvp.MultipointProblem(spec, bvp.Settings(law=bounded, eps=1.0, eta=eta, beta=0.0, s=1.0, param="beta"))
-        res, out = _run_stage("gamma", prob, z, 0.0, BETA_BOUNDED, progress, tol, max_steps=max_steps, dstep0=0.2, dstep_min=1e-3)
+        res, out = _run_stage("gamma", prob, z, 0.0, BETA_BOUNDED, progress, tol, max_steps=max_steps, dstep0=0.2, dstep_min=GAMMA_DSTEP_MIN)
         stages.append(out)
         if res.success:
             z = res.x
