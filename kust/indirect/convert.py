@@ -14,9 +14,9 @@ adaptive steps, every Newton and continuation step recorded:
 A flyby the bounded law cannot pass (the ``gamma`` stage stops short) is found from the thrust demand: the
 leg whose largest chi is highest at the last solution reached is saturated; of the flybys at its ends the
 one whose removal costs the impulsive tour least (:func:`kust.tour.evaluate.evaluate_tour` at the remaining
-epochs; the flyby epochs are free in the boundary-value problem, so an impulsive re-timing, which costs a
-minute on a 48-asteroid tour, is left to it) is dropped, with the reason recorded, and the conversion starts
-again from the reduced tour.
+epochs) is dropped, with the reason recorded, and the conversion starts again from the reduced tour,
+re-timed by :func:`kust.tour.optimize.optimize_epochs` when it is short (``RETIME_MAX_EVENTS``; on a long
+tour that costs a minute, and the flyby epochs are free in the boundary-value problem anyway).
 
 Units: km, km/s, kg, N, MJD in the results; the scaled units of ``dynamics`` inside.
 """
@@ -34,6 +34,7 @@ from .. import constants as C
 from ..shooting import Step, continuation, newton
 from ..tour.model import Event, Tour
 from ..tour.evaluate import evaluate_tour
+from ..tour.optimize import optimize_epochs
 from . import bvp
 from . import dynamics as D
 from .guess import MAX_ARC_DAYS, tour_spec
@@ -41,6 +42,10 @@ from .guess import MAX_ARC_DAYS, tour_spec
 BETA_BOUNDED = math.pi / 2.0
 """beta = 1/gamma at gamma = 2/pi, where the arctan law guarantees T < Tmax."""
 S_FINAL = 2.5
+RETIME_MAX_EVENTS = 12
+"""A reduced tour of at most this many events is re-timed for least impulsive dv before it is converted again
+(seconds); a longer one keeps its epochs (a re-timing costs a minute there, and the boundary-value problem
+frees the flyby epochs itself)."""
 GAMMA_DSTEP_MIN = 0.01
 """Smallest step of the gamma continuation (in its path parameter, 0..1): a stage that needs smaller steps
 is stopped by a saturated leg, and finding that out sooner leaves more time for the reduced tour."""
@@ -293,6 +298,8 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_
             return finish(False, 4, f"the bounded-thrust continuation stopped at gamma = {1 / max(reached, 1e-300):.4g} and {why}",
                           probr, zr, spec, imp_mass)
         leg, (i, opt) = choice
+        if len(opt.tour.events) <= RETIME_MAX_EVENTS:
+            opt = optimize_epochs(opt.tour).evaluation
         names = (Bd.EARTH,) + current.bodies
         ev_drop = current.events[i]
         dropped.append(Drop(ev_drop.body, ev_drop.mjd,
