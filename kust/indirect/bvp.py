@@ -89,6 +89,9 @@ class TourSpec:
     n_arcs: tuple
     vinf_max: float
     table: object = field(default=None, compare=False, repr=False)
+    free_vinf: bool = False
+    """The launch v_inf is 3 more unknowns (the |v_inf| bound inactive): with ``eta`` they move from ``vinf``
+    along the primer to the transversality condition p_v(t_s) = 0 of a free launch velocity."""
 
     @property
     def K(self) -> int:
@@ -119,7 +122,7 @@ class Layout:
         off = 0
         self.u_slices = []
         for kind, k, frac, e in self.nodes:
-            nu = NU[kind]
+            nu = NU[kind] + (3 if kind == KIND_LAUNCH and spec.free_vinf else 0)
             self.u_slices.append(slice(off, off + nu))
             off += nu
             if kind == KIND_FLYBY:
@@ -132,6 +135,8 @@ class Layout:
         for j in range(len(self.nodes)):
             nxt = self.nodes[j + 1] if j + 1 < len(self.nodes) else None
             nr = 6 if nxt is None else (11 if nxt[0] == KIND_FLYBY else 13)
+            if j == 0 and spec.free_vinf:
+                nr += 3  # the launch conditions (1 - eta)(w - vinf) - eta p_v(t_s) = 0
             self.res_slices.append(slice(roff, roff + nr))
             roff += nr
         self.nf = roff
@@ -218,16 +223,26 @@ class MultipointProblem:
         rb, vb = self.body_cols(e, t)
         Y[:, 0:3] = rb
         if kind == KIND_LAUNCH:
-            vinf = self.launch_vinf(u[:, 3:6], st)
+            vinf = u[:, 6:9] if self.spec.free_vinf else self.launch_vinf(u[:, 3:6], st)
             Y[:, 3:6] = vb + vinf + (1.0 - st.eps_c)[:, None] * self.spec.dv_launch[None, :]
             Y[:, 6] = 1.0
-            Y[:, 7:13] = u
+            Y[:, 7:13] = u[:, 0:6]
         else:
             Y[:, 3:13] = u
         return Y
 
+    def launch_residual(self, u, st):
+        """The free launch velocity's conditions (3), columns complex: (1 - eta)(w - vinf) - eta p_v(t_s).
+
+        Along the path w = vinf + eta/(1 - eta) p_v(t_s): the launch velocity moves along the primer, the
+        direction in which added launch velocity lowers the cost, until p_v(t_s) = 0 at eta = 1."""
+        eta = st.eta_c[:, None]
+        return (1.0 - eta) * (u[:, 6:9] - self.spec.vinf[None, :]) - eta * u[:, 3:6]
+
     def launch_vinf(self, pv, st):
         spec = self.spec
+        if spec.free_vinf:
+            raise AssertionError("launch_vinf is the fixed-magnitude launch; a free launch velocity is an unknown")
         V = np.linalg.norm(spec.vinf)
         if np.all(np.real(st.eta_c) == 0.0) and np.all(np.imag(st.eta_c) == 0.0):
             return np.broadcast_to(spec.vinf, pv.shape).astype(complex)
@@ -321,6 +336,8 @@ class MultipointProblem:
                 if status:
                     self.last_status = int(status)
                 g = self.end_residual(j, Yf, un[None, :].astype(complex), np.array([tb], dtype=complex), cst)
+                if j == 0 and self.spec.free_vinf:
+                    g = np.concatenate([g, self.launch_residual(u[None, :].astype(complex), cst)], axis=1)
                 f[rs] = g[0].real
                 continue
             # start map: columns = [base, u_0.., t_a, param]
@@ -369,15 +386,28 @@ class MultipointProblem:
                 Ug[D.NY + 1 + c, c] += 1j * HSTEP
             Tg[D.NY + nun + 1] += 1j * HSTEP
             G = self.end_residual(j, Yg, Ug, Tg, cG)
-            f[rs] = G[0].real
             dG = G[1:].imag / HSTEP  # (nG, nr)
+            f[rs.start:rs.start + dG.shape[1]] = G[0].real
             Gy = dG[:D.NY].T
             Gu = dG[D.NY:D.NY + nun].T
             Gt = dG[D.NY + nun]
             Gp = dG[D.NY + nun + 1]
             r0 = rs.start
-            nr = rs.stop - rs.start
+            nr = dG.shape[1]
             rr = np.arange(r0, r0 + nr)
+            if j == 0 and self.spec.free_vinf:
+                # the launch conditions, on the rows after the arc's end conditions
+                cL = self._settings_cols(st, nu + 2, nu + 1)
+                UL = np.tile(u.astype(complex), (nu + 2, 1))
+                for c in range(nu):
+                    UL[c + 1, c] += 1j * HSTEP
+                gL = self.launch_residual(UL, cL)
+                f[r0 + nr:rs.stop] = gL[0].real
+                dL = gL[1:].imag / HSTEP  # rows: u.., param
+                rrL = np.arange(r0 + nr, rs.stop)
+                _add(rows, cols, vals, rrL, np.arange(L.u_slices[0].start, L.u_slices[0].stop), dL[:nu].T)
+                if with_param:
+                    dfdp[r0 + nr:rs.stop] = dL[nu]
             # d/du_a
             block = Gy @ dyb[:, :nu]
             us = L.u_slices[j]
@@ -394,7 +424,7 @@ class MultipointProblem:
                     if e in L.t_index and w != 0.0:
                         _add(rows, cols, vals, rr, np.array([L.t_index[e]]), (w * d)[:, None])
             if with_param:
-                dfdp[rs] = Gy @ dyb[:, nu + 1] + Gp
+                dfdp[r0:r0 + nr] = Gy @ dyb[:, nu + 1] + Gp
         if not jacobian:
             self.nfev += 1
             return f, None, dfdp

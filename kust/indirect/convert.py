@@ -7,6 +7,8 @@ adaptive steps, every Newton and continuation step recorded:
 2. ``eps``: eps 0 -> 1 under the quadratic functional: the impulses become energy-optimal thrust, the flyby
    epochs free;
 3. ``eta``: the launch v_inf turned onto the primer (the transversality condition of |v_inf| = its bound);
+   or, when the primer opposes v_inf (the bound is not active), ``vinf``: the launch velocity freed (three more
+   unknowns) and moved to the transversality condition p_v(t_s) = 0, kept if it stays within the bound;
 4. ``gamma``: the control law T = Tmax gamma arctan(chi/gamma), continued in beta = 1/gamma from 0 (the
    quadratic law) to pi/2 (gamma = 2/pi, T < Tmax everywhere);
 5. ``s``: T = Tmax gamma arctan(chi^s/gamma), s 1 -> 2.5 (closer to bang-bang, less propellant).
@@ -25,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -187,6 +189,13 @@ def _final_state(problem, z):
     return _arc_rows(problem, z, j, np.array([float(ta), float(tb)]))[-1]
 
 
+def _with_free_vinf(spec, z):
+    """z of ``spec`` with the launch v_inf appended to the launch node's unknowns (the free-v_inf layout)."""
+    L = bvp.Layout(spec)
+    k = L.u_slices[0].stop
+    return np.concatenate([z[:k], spec.vinf, z[k:]])
+
+
 def _drop_candidates(tour: Tour, leg: int):
     """Flyby events (indices into tour.events) at the ends of leg ``leg`` (1-based)."""
     cand = []
@@ -257,9 +266,19 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_
         eta = 0.0
         pv0 = z[prob.layout.u_slices[0]][3:6]
         if free_launch_direction and float(pv0 @ spec.vinf) <= 0.0:
-            # the primer opposes the launch v_inf: the |v_inf| bound is not active, keep the tour's direction
-            stages.append(StageOutcome("eta", "eta", 0.0, 1.0, 0.0, False, 0, 0, 0, 0,
-                                       "skipped: the primer at launch opposes v_inf (the |v_inf| bound is inactive)", 0.0))
+            # the primer opposes the launch v_inf: the |v_inf| bound is not active; free the launch velocity
+            # (3 more unknowns, p_v(t_s) -> 0) and keep it if it stays within the bound
+            spec_f = replace(spec, free_vinf=True)
+            z_f = _with_free_vinf(spec, z)
+            prob_f = bvp.MultipointProblem(spec_f, bvp.Settings(law=D.LAW_QUADRATIC, eps=1.0, eta=0.0, param="eta"))
+            res, out = _run_stage("vinf", prob_f, z_f, 0.0, 1.0, progress, tol, max_steps=max_steps)
+            w = res.x[prob_f.layout.u_slices[0]][6:9] if res.success else None
+            if res.success and float(np.linalg.norm(w)) <= spec.vinf_max:
+                spec, z, eta = spec_f, res.x, 1.0
+            elif res.success:
+                out = replace(out, success=False, message=f"the free launch |v_inf| {np.linalg.norm(w) * D.VU_KMS:.4f} km/s "
+                                                          f"exceeds the bound: the tour's v_inf is kept")
+            stages.append(out)
         elif free_launch_direction:
             prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_QUADRATIC, eps=1.0, eta=0.0, param="eta"))
             res, out = _run_stage("eta", prob, z, 0.0, 1.0, progress, tol, max_steps=max_steps)

@@ -66,6 +66,8 @@ def throttle(pv0, pv1, pv2, m, law, beta, s):
         rho = np.sqrt(rho2)
         return rho * m, AMAX + 0.0 * m
     rho = np.sqrt(rho2)
+    if rho == 0.0:  # no primer: no thrust (the limit of each law; k only scales a zero vector)
+        return 0.0 * m, AMAX + 0.0 * m
     if law == LAW_ARCTAN:
         chi = rho * m
         x = chi if s == 1.0 else np.exp(s * np.log(chi))

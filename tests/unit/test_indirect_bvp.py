@@ -137,3 +137,28 @@ def test_a_leg_that_does_not_integrate_is_reported_not_raised(lowthrust):
     assert prob.last_status != 0 and not np.all(np.isfinite(f))
     res = newton(prob, zb, 1.0)
     assert not res.success and "integrate" in res.message
+
+
+def test_free_launch_velocity_layout_and_jacobian(lowthrust):
+    from dataclasses import replace
+
+    from kust.indirect.convert import _with_free_vinf
+
+    spec, z, _ = guess.tour_spec(lowthrust, max_arc_days=50.0)
+    spec_f = replace(spec, free_vinf=True)
+    zf = _with_free_vinf(spec, z)
+    L = bvp.Layout(spec_f)
+    assert L.nz == L.nf == bvp.Layout(spec).nz + 3
+    prob = bvp.MultipointProblem(spec_f, bvp.Settings(law=D.LAW_QUADRATIC, eps=0.0, eta=0.0, param="eta"))
+    assert np.abs(prob.residual(zf, 0.0)).max() < 1e-9  # the tour's v_inf is the free velocity's start
+    rng = np.random.default_rng(2)
+    zf = zf + 1e-3 * rng.standard_normal(zf.size)
+    f, J, fp = prob.jacobian(zf, 0.5, with_param=True)
+    J = J.toarray()
+    for c in range(zf.size):
+        e = np.zeros(zf.size)
+        e[c] = 1e-6
+        d = (prob.residual(zf + e, 0.5) - prob.residual(zf - e, 0.5)) / 2e-6
+        assert np.abs(d - J[:, c]).max() < 1e-5 * max(1.0, np.abs(J).max()), f"column {c}"
+    d = (prob.residual(zf, 0.5 + 1e-6) - prob.residual(zf, 0.5 - 1e-6)) / 2e-6
+    assert np.abs(d - fp).max() < 1e-6
