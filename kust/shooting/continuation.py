@@ -84,7 +84,7 @@ def continuation(system: System, z0, param0, param1, *, homotopy=True, tol_path=
 
     b = sys_.residual(z, param0)
     if not np.all(np.isfinite(b)) or sys_.last_status:
-        return result(NOT_INTEGRATED, f"the starting point does not integrate (status {sys_.last_status})")
+        return result(NOT_INTEGRATED, "the starting point does not integrate")
     dtau = dstep0
     nrm_b = float(np.linalg.norm(b))
     thr = tol_path * max(1.0, nrm_b)
@@ -140,7 +140,7 @@ def continuation(system: System, z0, param0, param1, *, homotopy=True, tol_path=
     pol = _polish(rec, sys_, polish, z, param1, tol, stage + "/polish", record_as=1.0 if homotopy else None)
     if pol.success:
         return result(CONVERGED, "converged", x=pol.x, param=param1)
-    return result(POLISH_FAILED, f"final Newton did not converge (|f| = {pol.residual_norm:.3g}): {pol.message}", x=pol.x, param=param1)
+    return result(POLISH_FAILED, f"final Newton did not converge (|f| = {pol.residual_norm:.3g})", x=pol.x, param=param1)
 
 
 def _bordered(Jw, row):

@@ -1,10 +1,11 @@
-"""Minimum-thrust (Tmin) transfers of the second seed (Ivanyukhin, Petukhov & Sung 2022), and the same
-machinery for heliocentric leg feasibility.
+"""Minimum-thrust (Tmin) transfers (Ivanyukhin, Petukhov & Sung 2022), and the same machinery for
+heliocentric leg feasibility.
 
 Units and frames: km, km/s, s, kg, N in the public API; angles in radians inside, degrees in printed
 output. The lunar work is in ICRF/EME2000 axes (geocentric, and Moon-centred with parallel axes);
 epochs are UTC on input and TDB for the ephemeris (``timescale``). The compiled kernels work in scaled
-units of each leg (mu = 1); the scaling stays inside ``solver``.
+units of each leg (mu = 1); the scaling stays inside ``problem``. Newton and continuation are the
+shooting core's (``kust.shooting``).
 
 Modules:
 - ``timescale``   UTC -> TT -> TDB with the assumptions stated
@@ -14,8 +15,12 @@ Modules:
 - ``cdual``       complex dual numbers (CDNAD)
 - ``dynamics``    numba: perturbations (third bodies, J2) with dual-number derivatives, OM and Tmin
                   Hamiltonians in the auxiliary longitude K, the canonical system, complex DOP853
-- ``solver``      legs, residuals, complex-step Jacobians, Newton, continuation, OM -> Tmin, the outer problem
-- ``lunar``       the seed's Earth -> EML1 -> lunar orbit example
+- ``problem``     a leg (LegSpec), its scaled units, the OM/Tmin problem and its shooting function
+                  (Shooter: residuals, complex-step Jacobians; a ``kust.shooting.System``)
+- ``solve``       the leg solves: OM, OM -> Tmin, families of legs, the outer problem (range for a thrust)
+- ``arrival``     release of the arrival epoch along the fixed-epoch family (free arrival or the knee)
+- ``solver``      the names above under their first module, and Newton/continuation with tuple returns
+- ``lunar``       the Earth -> EML1 -> lunar orbit example
 - ``leg``         unperturbed heliocentric leg between fixed states and epochs (`kust tmin leg`)
 - ``analytic``    the quasi-circular spiral check
 - ``cli``         `kust tmin eml1|lunar|leg`

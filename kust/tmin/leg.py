@@ -3,7 +3,7 @@
 The feasibility test for the low-thrust conversion of GTOC4 tour legs: the leg from (r0, v0) at mjd0 to
 (rf, vf) at mjdf is flyable with thrust Tmax only if Tmax >= T_min. In the K formulation the angular
 range is fixed, so the whole revolutions N are a choice: T_min is computed for each N tried and the
-smallest is reported. Same machinery as the lunar legs (``solver``), time mode "fixed", no perturbations,
+smallest is reported. Same machinery as the lunar legs (``problem``, ``solve``), time mode "fixed", no perturbations,
 mu = kust.constants.MU_SUN.
 """
 
@@ -16,7 +16,8 @@ import numpy as np
 
 from .. import constants as C
 from ..errors import InputError
-from . import solver as S
+from .problem import LegSpec
+from .solve import LegResult, solve_tmin
 from .equinoctial import cartesian_to_mee
 
 
@@ -30,7 +31,7 @@ class HelioLegResult:
 
     status: int
     message: str
-    best: S.LegResult | None
+    best: LegResult | None
     candidates: tuple = field(repr=False, default=())
     revs_tried: tuple = ()
     tmax_n: float = C.GTOC4_TMAX_N
@@ -63,13 +64,13 @@ def _vec(name, x):
     return a
 
 
-def helio_leg_spec(r0, v0, rf, vf, mjd0, mjdf, revs, m0, c_kms, mu=C.MU_SUN) -> S.LegSpec:
+def helio_leg_spec(r0, v0, rf, vf, mjd0, mjdf, revs, m0, c_kms, mu=C.MU_SUN) -> LegSpec:
     """The LegSpec of a heliocentric leg with ``revs`` whole revolutions added to the angle L(rf) - L(r0) mod 2 pi."""
     x0 = cartesian_to_mee(r0, v0, mu)
     xf = cartesian_to_mee(rf, vf, mu)
     L0 = float(x0[5])
     dL = (float(xf[5]) - L0) % (2 * math.pi) + 2 * math.pi * revs
-    return S.LegSpec(mu=mu, x0=tuple(float(v) for v in x0[:5]), xf=tuple(float(v) for v in xf[:5]), L0=L0, Lf=L0 + dL,
+    return LegSpec(mu=mu, x0=tuple(float(v) for v in x0[:5]), xf=tuple(float(v) for v in xf[:5]), L0=L0, Lf=L0 + dL,
                      m0_kg=m0, c_kms=c_kms, time_mode="fixed", t0_s=0.0, tf_s=(mjdf - mjd0) * C.DAY, name=f"helio N={revs}")
 
 
@@ -109,7 +110,7 @@ def solve_helio_leg(r0, v0, rf, vf, mjd0, mjdf, revs=None, m0=None, isp=None, tm
     tried = (revs,) if revs is not None else default_revs(r0, v0, rf, vf, mjd0, mjdf, mu)
     cands = []
     for n in tried:
-        cands.append(S.solve_tmin(helio_leg_spec(r0, v0, rf, vf, mjd0, mjdf, n, m0, c, mu), sp=0.0, max_steps=MAX_STEPS))
+        cands.append(solve_tmin(helio_leg_spec(r0, v0, rf, vf, mjd0, mjdf, n, m0, c, mu), sp=0.0, max_steps=MAX_STEPS))
     ok = [r for r in cands if r.success]
     best = min(ok, key=lambda r: r.thrust_n) if ok else None
     msg = "converged" if ok else "no revolution count converged: " + "; ".join(r.message for r in cands)

@@ -1,4 +1,4 @@
-"""The seed's Earth -> EML1 -> lunar orbit minimum-thrust example (section 4 of the seed).
+"""The Earth -> EML1 -> lunar orbit minimum-thrust example of Ivanyukhin, Petukhov & Sung (2022), their section 4.
 
 Two legs joined at EML1 at the fixed epoch 2021-09-18 12:00 UTC (definition A, ``eml1``):
 - geocentric: the initial orbit (hp 4500 km, ha 50000 km, i 28 deg, argp 101.409 deg, RAAN 10 deg) ->
@@ -6,29 +6,29 @@ Two legs joined at EML1 at the fixed epoch 2021-09-18 12:00 UTC (definition A, `
   free; perturbations: Moon and Sun point masses (DE421) and the Earth's J2;
 - selenocentric: EML1's selenocentric osculating orbit at t_L1 -> the lunar orbit, arrival time free;
   perturbations: Earth and Sun point masses. The Earth's J2 is not applied there (its differential
-  effect across the Earth-Moon distance is negligible; the seed does not say).
-The outer problem (seed eq. (14)): each leg's angular range such that its T_min equals T*.
+  effect across the Earth-Moon distance is negligible; the paper does not say).
+The outer problem (their eq. (14)): each leg's angular range such that its T_min equals T*.
 
-Decisions where the seed is silent or inconsistent (reference/tmin.md 4.5), all explicit here:
-- the selenocentric leg starts with the mass the geocentric leg ends with (the seed writes m(0) = m0);
-- p_m(Kf) = 0 on both legs (the legs are optimised independently, as the seed's residuals say);
+Decisions where the paper is silent or inconsistent, all explicit here:
+- the selenocentric leg starts with the mass the geocentric leg ends with (the paper writes m(0) = m0);
+- p_m(Kf) = 0 on both legs (the legs are optimised independently, as the paper's residuals say);
 - Earth radius 6378.137 km, Moon radius 1737.4 km, J2 = 1.08262668e-3 (``model``);
-- elliptic lunar orbit (hp 6000 km, ha 10000 km): the seed gives no orientation; assumed i = 35 deg,
+- elliptic lunar orbit (hp 6000 km, ha 10000 km): the paper gives no orientation; assumed i = 35 deg,
   RAAN = 10 deg (those of the circular orbit) and argument of periselene 0 deg;
 - true anomalies on the circular orbit are reported with argp = 0 (nu = argument of latitude);
 - angular-range guesses come from the circle-to-circle spiral formula at the orbits' semi-major axes,
-  nothing from the seed's answers.
+  nothing from the paper's answers.
 
-Status: both legs converge at every thrust of the seed, to both lunar orbits. The geocentric leg: OM ->
+Status: both legs converge at every thrust of the paper, to both lunar orbits. The geocentric leg: OM ->
 perturbations -> Tmin -> range for T*. The selenocentric leg (``solve_selenocentric_timed``): from EML1
 the free-arrival problem folds on every continuation path tried (below), but with the arrival epoch
 held fixed the OM -> Tmin homotopy converges directly, also at ~20 revolutions. The epoch is then
-released along the fixed-epoch family (``solver.release_arrival_time``). On that family, to the
+released along the fixed-epoch family (``arrival.release_arrival_time``). On that family, to the
 circular orbit at 0.2 N, T_min keeps falling with later arrival: p_t(Kf) has no root before the first
 inflection of T_min(t_f) (the "knee", |p_t| smallest, ~2e-5 scaled against ~6e-4 at the Edelbaum
 epoch), and beyond it T_min falls faster again towards extremals that linger near L1 for days (those
 are what the free-arrival condition found before, e.g. Table 2 at 0.7 N: 10.70 d instead of the
-paper's 7.93). The seed's numbers are the knee: at the paper's own range and duration (20.02767 rev,
+paper's 7.93). The paper's numbers are the knee: at the paper's own range and duration (20.02767 rev,
 32.33 d) the fixed-epoch T_min is 0.19951 N. So where p_t(Kf) has no root before the knee, the arrival
 epoch is the knee (reported as ``arrival == "knee"`` with its p_t), and the range is found by a secant
 on T_min at the knee. Kept as fallback: the free-arrival attempts from the spiral range and from
@@ -62,7 +62,10 @@ import numpy as np
 
 from . import dynamics as D
 from . import ephemeris
-from . import solver as S
+from ..shooting import Step, continuation
+from .arrival import release_arrival_time
+from .problem import LegSpec, Problem, Scaled, Shooter
+from .solve import RTOL_PATH, TOL_PATH, LegResult, solve_range_for_thrust, solve_tmin
 from .eml1 import eml1_state
 from ..elements import perifocal_basis
 from .equinoctial import cartesian_to_mee, classical_to_mee, mee_to_classical
@@ -90,13 +93,13 @@ class LunarResult:
     status: int
     message: str
     problem: LunarProblem
-    geocentric: S.LegResult | None
-    selenocentric: S.LegResult | None
+    geocentric: LegResult | None
+    selenocentric: LegResult | None
     nu0_deg: float
     nuf_deg: float
     history: tuple = field(repr=False, default=())
     arrival: str | None = None
-    """How the selenocentric arrival epoch was fixed: "free" (p_t(Kf) = 0, the seed's condition) or "knee"
+    """How the selenocentric arrival epoch was fixed: "free" (p_t(Kf) = 0, the paper's condition) or "knee"
     (p_t(Kf) has no root on the family: the inflection of T_min(t_f), where |p_t(Kf)| is smallest)."""
     arrival_pt: float = float("nan")
     """p_t(Kf) of the selenocentric leg (scaled units; 0 for "free")."""
@@ -106,7 +109,7 @@ class LunarResult:
         return self.status == 0
 
     def summary(self):
-        """The issue's JSON keys; a quantity that was not reached is None."""
+        """The JSON keys of `kust tmin lunar --json`; a quantity that was not reached is None."""
         g = self.geocentric if (self.geocentric is not None and self.geocentric.success) else None
         s = self.selenocentric if (self.selenocentric is not None and self.selenocentric.success) else None
 
@@ -180,17 +183,17 @@ def spiral_range_guess(mu, a0, af, m0, thrust_n):
     return m0 * abs(v0**4 - vf**4) / (4.0 * mu * thrust_n / 1000.0)
 
 
-def geocentric_leg(prob: LunarProblem, dL: float, eml=None) -> S.LegSpec:
+def geocentric_leg(prob: LunarProblem, dL: float, eml=None) -> LegSpec:
     eml = eml or eml1_state(prob.epoch_utc, prob.time_scale)
     x0, _ = initial_orbit_mee(prob)
     xf = eml.mee_geo
     eph, t0, h, mus = _tables(eml.jd_tdb, 400.0, 5.0, "earth")
-    return S.LegSpec(mu=MU_EARTH, x0=x0, xf=tuple(xf[:5]), L0=xf[5] - dL, Lf=xf[5], m0_kg=prob.m0_kg, c_kms=prob.isp_s * G0 / 1000,
+    return LegSpec(mu=MU_EARTH, x0=x0, xf=tuple(xf[:5]), L0=xf[5] - dL, Lf=xf[5], m0_kg=prob.m0_kg, c_kms=prob.isp_s * G0 / 1000,
                      time_mode="free_t0", tf_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus,
                      j2r2_km2=J2_EARTH * R_EARTH**2, name="geocentric")
 
 
-def selenocentric_leg_reversed(prob: LunarProblem, dL: float, m_l1_kg: float, eml=None) -> S.LegSpec:
+def selenocentric_leg_reversed(prob: LunarProblem, dL: float, m_l1_kg: float, eml=None) -> LegSpec:
     """The selenocentric leg integrated backward, from the lunar orbit (arrival, time free, p_t = 0,
     p_m = 0, mass unknown) to EML1 (t_L1, mass m_l1_kg): the same boundary-value problem as
     ``selenocentric_leg`` with the roles of the ends swapped, so that, like the geocentric leg, the
@@ -199,12 +202,12 @@ def selenocentric_leg_reversed(prob: LunarProblem, dL: float, m_l1_kg: float, em
     x_l1 = eml.mee_sel
     xt, _ = target_orbit_mee(prob)
     eph, t0, h, mus = _tables(eml.jd_tdb, 5.0, 200.0, "moon")
-    return S.LegSpec(mu=MU_MOON, x0=xt, xf=tuple(x_l1[:5]), L0=x_l1[5] - dL, Lf=x_l1[5], m0_kg=m_l1_kg, c_kms=prob.isp_s * G0 / 1000,
+    return LegSpec(mu=MU_MOON, x0=xt, xf=tuple(x_l1[:5]), L0=x_l1[5] - dL, Lf=x_l1[5], m0_kg=m_l1_kg, c_kms=prob.isp_s * G0 / 1000,
                      time_mode="free_t0", tf_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus, j2r2_km2=0.0,
                      name="selenocentric (reversed)", mass_at_end=True)
 
 
-def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gamma=None) -> S.LegSpec:
+def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gamma=None) -> LegSpec:
     """The selenocentric leg from EML1 (or, with ``gamma``, from the point -gamma r_M moving with
     -gamma v_M on the same Moon-Earth line: gamma < gamma1 is on the Moon's side of L1; used to reach
     the L1 start by continuation)."""
@@ -216,7 +219,7 @@ def selenocentric_leg(prob: LunarProblem, dL: float, m0_kg: float, eml=None, gam
         x0 = tuple(float(v) for v in cartesian_to_mee(k * eml.r_sel, k * eml.v_sel, MU_MOON))
     xf, _ = target_orbit_mee(prob)
     eph, t0, h, mus = _tables(eml.jd_tdb, 5.0, 200.0, "moon")
-    return S.LegSpec(mu=MU_MOON, x0=tuple(x0[:5]), xf=xf, L0=x0[5], Lf=x0[5] + dL, m0_kg=m0_kg, c_kms=prob.isp_s * G0 / 1000,
+    return LegSpec(mu=MU_MOON, x0=tuple(x0[:5]), xf=xf, L0=x0[5], Lf=x0[5] + dL, m0_kg=m0_kg, c_kms=prob.isp_s * G0 / 1000,
                      time_mode="free_tf", t0_s=0.0, eph_km=eph, eph_t0_s=t0, eph_h_s=h, eph_mu=mus, j2r2_km2=0.0,
                      du_km=x0[0], name="selenocentric")
 
@@ -259,7 +262,7 @@ SC_KNEE_ITER = 8
 
 def final_pt(leg, z_tmin, rtol):
     """p_t(Kf) (scaled) of a Tmin solution of a leg (0 where the arrival time is free and solved)."""
-    return float(S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol)).final_state(z_tmin)[D.I_PT])
+    return float(Shooter(Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol)).final_state(z_tmin)[D.I_PT])
 
 
 def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: float, eml=None, log=None, history=None):
@@ -268,7 +271,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     1. Tmin with both epochs fixed at the spiral-formula range and the Edelbaum duration
        (``transfer_time_guess``): from EML1 this converges where the free-arrival OM problem does not
        (the free arrival time lets the extremals linger near L1, where the continuation folds);
-    2. ``solver.release_arrival_time``: the arrival epoch is moved to where p_t(Kf) = 0 ("free": then the
+    2. ``arrival.release_arrival_time``: the arrival epoch is moved to where p_t(Kf) = 0 ("free": then the
        outer problem in the range, ``solve_range_for_thrust``), or, where T_min(t_f) has no stationary
        point before its inflection, to that inflection ("knee": then a secant on T_min at the knee as a
        function of the range, each step moving the range at the epoch of the last knee and finding the
@@ -289,7 +292,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     tf0 = tf
     for fac in SC_TIME_FACTORS:
         tf = fac * tf0
-        r0 = S.solve_tmin(timed(dL_guess, tf), rtol=prob.rtol)
+        r0 = solve_tmin(timed(dL_guess, tf), rtol=prob.rtol)
         hist += _prefix(r0.history, "selenocentric/timed")
         if log:
             log(f"selenocentric, arrival fixed at {tf / DAY:.3f} d: T_min({dL_guess / (2 * math.pi):.4f} rev) = {r0.thrust_n:.6f} N [{r0.message}]")
@@ -300,7 +303,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
     steps = []
 
     def knee(dL, tf, z, nearest=False, knee_sign=None):
-        z, tf_new, kind, pt, msg, _ = S.release_arrival_time(timed(dL, tf), z, rtol=prob.rtol, history=steps, nearest=nearest,
+        z, tf_new, kind, pt, msg, _ = release_arrival_time(timed(dL, tf), z, rtol=prob.rtol, history=steps, nearest=nearest,
                                                              knee_sign=knee_sign)
         hist.extend(_prefix(steps, "selenocentric/arrival time"))
         steps.clear()
@@ -309,7 +312,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         return z, tf_new, kind, pt
 
     def fixed_thrust_free(dL, z):
-        r1 = S.solve_range_for_thrust(selenocentric_leg(prob, dL, m_l1_kg, eml), prob.thrust_n, z, anchor="initial", rtol=prob.rtol)
+        r1 = solve_range_for_thrust(selenocentric_leg(prob, dL, m_l1_kg, eml), prob.thrust_n, z, anchor="initial", rtol=prob.rtol)
         hist.extend(_prefix(r1.history, "selenocentric/range"))
         return r0, r1, "free", final_pt(selenocentric_leg(prob, r1.dL, m_l1_kg, eml), r1.z, prob.rtol)
 
@@ -321,7 +324,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         return fixed_thrust_free(dL, z)
     # secant on T_knee(dL) = T* (T dL ~ const for the first step), the range moved at the fixed epoch of
     # the last knee and the knee then found again
-    fu = S.Scaled(timed(dL, tf)).fu_n
+    fu = Scaled(timed(dL, tf)).fu_n
     Tt = prob.thrust_n / fu
     pts = [(dL, z[7])]
     knee_sign = None  # set once a free-arrival root near the knee has failed to carry the range to T*
@@ -331,12 +334,13 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         if abs(T1 - Tt) < 1e-4 * Tt:
             break
         dn = d1 * T1 / Tt if len(pts) == 1 else d1 + (Tt - T1) * (d1 - pts[-2][0]) / (T1 - pts[-2][1])
-        sh = S.Shooter(S.Problem(timed(d1, tf), mode=D.MODE_TMIN, rtol=S.RTOL_PATH, atol=S.RTOL_PATH, anchor="initial"), param="range")
-        zc, conv, _, msg = S.continuation(sh, z, sp0=d1, sp1=dn, stage="range/continuation", history=steps, tol=S.TOL_PATH, dtau0=0.25)
+        sh = Shooter(Problem(timed(d1, tf), mode=D.MODE_TMIN, rtol=RTOL_PATH, atol=RTOL_PATH, anchor="initial"), param="range")
+        rc = continuation(sh, z, d1, dn, stage="range/continuation", history=steps, tol=TOL_PATH, dstep0=0.25)
         hist.extend(_prefix(steps, "selenocentric/range"))
         steps.clear()
-        if not conv:
+        if not rc.success:
             return r0, None, None, pt
+        zc = rc.x
         zk, tfk, kind, ptk = knee(dn, tf, zc, nearest=True, knee_sign=knee_sign)
         if kind == "free":
             res = fixed_thrust_free(dn, zk)
@@ -350,7 +354,7 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
         z, tf, pt = zk, tfk, ptk
         pts.append((dn, z[7]))
     dL = pts[-1][0]
-    r1 = S.solve_range_for_thrust(timed(dL, tf), prob.thrust_n, z, anchor="initial", rtol=prob.rtol, max_step_rev=0.05)
+    r1 = solve_range_for_thrust(timed(dL, tf), prob.thrust_n, z, anchor="initial", rtol=prob.rtol, max_step_rev=0.05)
     hist += _prefix(r1.history, "selenocentric/range")
     if log:
         log(f"selenocentric, arrival at the knee, {tf / DAY:.4f} d: range for {prob.thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
@@ -360,19 +364,19 @@ def solve_selenocentric_timed(prob: LunarProblem, m_l1_kg: float, dL_guess: floa
 
 
 def _prefix(hist, name):
-    return [S.Step(f"{name}:{h.stage}", h.tau, h.iteration, h.residual_norm, h.residual_max, h.step, h.unknowns) for h in hist]
+    return [Step(f"{name}:{h.stage}", h.tau, h.iteration, h.residual_norm, h.residual_max, h.step, h.unknowns) for h in hist]
 
 
 def solve_leg_at_thrust(leg_at, dL0, thrust_n, anchor, sp=1.0, rtol=1e-11, log=None):
     """T_min at the guessed range dL0 (OM -> Tmin), then the range at which T_min = thrust_n.
     leg_at(dL) builds the leg. Returns (tmin result at dL0, fixed-thrust result)."""
     leg = leg_at(dL0)
-    r0 = S.solve_tmin(leg, sp=sp, rtol=rtol)
+    r0 = solve_tmin(leg, sp=sp, rtol=rtol)
     if log:
         log(f"{leg.name}: T_min({dL0 / (2 * math.pi):.4f} rev) = {r0.thrust_n:.6f} N [{r0.message}]")
     if not r0.success:
         return r0, None
-    r1 = S.solve_range_for_thrust(leg, thrust_n, r0.z, anchor=anchor, sp=sp, rtol=rtol)
+    r1 = solve_range_for_thrust(leg, thrust_n, r0.z, anchor=anchor, sp=sp, rtol=rtol)
     if log:
         log(f"{leg.name}: range for {thrust_n} N = {r1.revs:.5f} rev [{r1.message}]")
     return r0, r1
