@@ -286,3 +286,21 @@ def test_arclength_with_a_sparse_jacobian():
 
 def test_system_protocol_is_checkable():
     assert isinstance(Poly3(), SH.System) and isinstance(Banded(10), SH.System)
+
+
+def test_the_tmin_shooter_is_a_system():
+    """kust.tmin's Shooter: jacobian(z, sp, with_param=True) gives df/dsp, the older with_tau/dsp spelling df/dsp * dsp."""
+    from kust.tmin import problem as P
+
+    leg = P.LegSpec(mu=398600.4415, x0=(7000.0, 0.0, 0.0, 0.0, 0.0), xf=(7100.0, 0.0, 0.0, 0.0, 0.0), L0=0.0, Lf=2 * math.pi,
+                    m0_kg=1000.0, c_kms=34.3, time_mode="free_tf")
+    sh = P.Shooter(P.Problem(leg, mode=0), param="range")
+    assert isinstance(sh, SH.System)
+    z = np.array([1e-3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2 * math.pi])
+    f, J, fp = sh.jacobian(z, 2 * math.pi, with_param=True)
+    f2, J2, ft = sh.jacobian(z, 2 * math.pi, with_tau=True, dsp=0.5)
+    np.testing.assert_array_equal(J, J2)
+    np.testing.assert_array_equal(ft, 0.5 * fp)
+    assert sh.jacobian(z, 2 * math.pi)[2] is None and np.max(np.abs(fp)) > 0
+    r = SH.newton(sh, z, 2 * math.pi, tol=1e-9)
+    assert r.success, r.message
