@@ -42,7 +42,7 @@ def warmup() -> None:
     from kust.tour.cli import example_tours
     from kust.tour.model import read_tour
 
-    task = stage.make_tasks([read_tour(example_tours()["lowthrust"])], {"s_final": 1.0})[0]
+    task = stage.make_tasks([read_tour(example_tours()["lowthrust"])], {"s_final": 1.0, "s_fuel": None})[0]
     stage.run_task(task.params)
 
 

@@ -23,6 +23,8 @@ def register(parser):
                         help="bounded control law: arctan (T = Tmax gamma arctan(chi^s/gamma), default) or logcos (the log-cos functional's "
                              "bounded acceleration)")
     parser.add_argument("--s-final", type=float, default=2.5, metavar="S", help="final exponent of the law arctan(chi^s) (default 2.5; 1 stops at gamma = 2/pi)")
+    parser.add_argument("--s-fuel", type=float, default=6.0, metavar="S",
+                        help="then continue s to this value, towards the least-propellant bang-bang law (default 6; 0: no fuel stage)")
     parser.add_argument("--max-drops", type=int, default=8, metavar="N", help="most flybys the conversion may drop (default 8)")
     parser.add_argument("--history", metavar="FILE.jsonl", help="write every Newton and continuation step, one JSON object per line")
     parser.add_argument("--force", action="store_true", help="overwrite an existing solution directory")
@@ -43,8 +45,10 @@ def _shoot(args) -> int:
         path = tours[args.example]
     else:
         path = Path(args.tour)
-    if not 1.0 <= args.s_final <= 4.0:
-        raise InputError(f"--s-final: expected a value in [1, 4], got {args.s_final}")
+    if not 1.0 <= args.s_final <= 8.0:
+        raise InputError(f"--s-final: expected a value in [1, 8], got {args.s_final}")
+    if args.s_fuel and not 1.0 <= args.s_fuel <= 8.0:
+        raise InputError(f"--s-fuel: expected 0 or a value in [1, 8] (at most --s-final: no fuel stage), got {args.s_fuel}")
     if args.max_drops < 0:
         raise InputError(f"--max-drops: expected a non-negative integer, got {args.max_drops}")
     out = Path(args.out)
@@ -57,7 +61,7 @@ def _shoot(args) -> int:
             if hist is not None:
                 hist.write(json.dumps({k: v for k, v in step.as_dict().items() if k != "unknowns"}) + "\n")
 
-        conv = convert_tour(tour, law=args.law, s_final=args.s_final, max_drops=args.max_drops, on_step=on_step)
+        conv = convert_tour(tour, law=args.law, s_final=args.s_final, s_fuel=args.s_fuel or None, max_drops=args.max_drops, on_step=on_step)
     finally:
         if hist is not None:
             hist.close()

@@ -11,7 +11,8 @@ adaptive steps, every Newton and continuation step recorded:
    unknowns) and moved to the transversality condition p_v(t_s) = 0, kept if it stays within the bound;
 4. ``gamma``: the control law T = Tmax gamma arctan(chi/gamma), continued in beta = 1/gamma from 0 (the
    quadratic law) to pi/2 (gamma = 2/pi, T < Tmax everywhere);
-5. ``s``: T = Tmax gamma arctan(chi^s/gamma), s 1 -> 2.5 (closer to bang-bang, less propellant).
+5. ``s``: T = Tmax gamma arctan(chi^s/gamma), s 1 -> 2.5 (closer to bang-bang, less propellant);
+6. ``fuel``: s 2.5 -> 6, towards the bang-bang control of least propellant (kept only if it converges).
 
 A flyby the bounded law cannot pass (the ``gamma`` stage stops short) is found from the thrust demand: the
 leg whose largest chi is highest at the last solution reached is saturated; of the flybys at its ends the
@@ -44,6 +45,9 @@ from .guess import MAX_ARC_DAYS, tour_spec
 BETA_BOUNDED = math.pi / 2.0
 """beta = 1/gamma at gamma = 2/pi, where the arctan law guarantees T < Tmax."""
 S_FINAL = 2.5
+S_FUEL = 6.0
+"""The fuel stage's exponent: on the 47-asteroid bush tour s = 2.5 -> 6 recovers 10.4 kg of propellant
+(580.2 -> 590.7 kg), s = 1 would leave 548.9 kg."""
 RETIME_MAX_EVENTS = 12
 """A reduced tour of at most this many events is re-timed for least impulsive dv before it is converted again
 (seconds); a longer one keeps its epochs (a re-timing costs a minute there, and the boundary-value problem
@@ -210,19 +214,21 @@ def _without(tour: Tour, i: int) -> Tour:
     return Tour(tour.launch_mjd, events, None)
 
 
-def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9,
+def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9,
                  free_launch_direction=True, on_step=None, table=None, max_steps=200) -> Conversion:
     """Convert ``tour`` to a bounded-thrust trajectory (module docstring). Never raises on a tour that cannot
     be flown: the result says how far it got.
 
     law: "arctan" (T = Tmax gamma arctan(chi^s/gamma), gamma -> 2/pi, then s -> ``s_final``) or "logcos"
     (the optimal law of the log-cos functional: acceleration Tmax/m0 gamma arctan(rho/gamma), gamma -> 2/pi;
-    no s stage; T <= Tmax m/m0, so it keeps more margin than needed once propellant is spent)."""
+    no s stage; T <= Tmax m/m0, so it keeps more margin than needed once propellant is spent).
+    s_fuel: after s_final, a ``fuel`` stage continues s further (None: none); the law approaches the
+    bang-bang control of least propellant, and a fuel stage that fails keeps the solution at s_final."""
     if law not in ("arctan", "logcos"):
         raise ValueError(f"law: expected 'arctan' or 'logcos', got {law!r}")
     bounded = D.LAW_ARCTAN if law == "arctan" else D.LAW_LOGCOS
     if law == "logcos":
-        s_final = 1.0
+        s_final, s_fuel = 1.0, None
     t_start = time.perf_counter()
     table = table or Bd.gtoc4_with_earth()
     history: list[Step] = []
@@ -326,15 +332,20 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, max_drops=8, max_
                             f"({names[leg - 1]} -> {names[leg]}) saturated (largest chi {demand[leg - 1]:.3g}); dropping "
                             f"{ev_drop.body} costs the impulsive tour least (total dv {opt.total_dv_kms:.4f} km/s)"))
         current = opt.tour
-    if s_final != 1.0:
-        prob = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=1.0, param="s"))
-        res, out = _run_stage("s", prob, z, 1.0, s_final, progress, tol, max_steps=max_steps)
+    message = "converged"
+    s_now = 1.0
+    for name, s_to in (("s", s_final), ("fuel", s_fuel)):
+        if s_to is None or s_to <= s_now:
+            continue
+        prob_s = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=s_now, param="s"))
+        res, out = _run_stage(name, prob_s, z, s_now, s_to, progress, tol, max_steps=max_steps)
         stages.append(out)
-        if res.success:
-            z = res.x
-            prob.settings = prob.settings.with_param(s_final)
-    return finish(True, 0, "converged" if stages[-1].success else f"converged at s = 1 ({stages[-1].message})", prob, z, spec,
-                  imp_mass)
+        if not res.success:  # keep the last law reached
+            message = f"converged at s = {s_now:g} (the {name} stage to s = {s_to:g}: {res.message})"
+            break
+        z, s_now, prob = res.x, s_to, prob_s
+        prob.settings = prob.settings.with_param(s_to)
+    return finish(True, 0, message, prob, z, spec, imp_mass)
 
 
 def _events_at(problem, z, tour: Tour):

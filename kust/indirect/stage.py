@@ -26,10 +26,10 @@ import numpy as np
 from ..errors import InputError
 from ..solution import Solution, validate_solution
 from ..tour.model import Tour, tour_from_dict
-from .convert import S_FINAL, convert_tour, solution_rows, solution_summary
+from .convert import S_FINAL, S_FUEL, convert_tour, solution_rows, solution_summary
 
 TASK_KIND = "shoot"
-SETTINGS_DEFAULTS = {"s_final": S_FINAL, "max_drops": 8}
+SETTINGS_DEFAULTS = {"s_final": S_FINAL, "s_fuel": S_FUEL, "max_drops": 8}
 
 
 @dataclass(frozen=True)
@@ -46,12 +46,16 @@ def resolve_settings(options: dict | None) -> dict:
         raise InputError(f"shoot: unknown setting(s) {sorted(unknown)} (expected some of {sorted(SETTINGS_DEFAULTS) + ['tours']})")
     out = {k: options.get(k, v) for k, v in SETTINGS_DEFAULTS.items()}
     s = out["s_final"]
-    if isinstance(s, bool) or not isinstance(s, (int, float)) or not 1.0 <= s <= 4.0:
-        raise InputError(f"shoot: s_final: expected a number in [1, 4], got {s!r}")
+    if isinstance(s, bool) or not isinstance(s, (int, float)) or not 1.0 <= s <= 8.0:
+        raise InputError(f"shoot: s_final: expected a number in [1, 8], got {s!r}")
     d = out["max_drops"]
     if isinstance(d, bool) or not isinstance(d, int) or d < 0:
         raise InputError(f"shoot: max_drops: expected an integer >= 0, got {d!r}")
     out["s_final"] = float(s)
+    f = out["s_fuel"]
+    if f is not None and (isinstance(f, bool) or not isinstance(f, (int, float)) or not 1.0 <= f <= 8.0):
+        raise InputError(f"shoot: s_fuel: expected a number in [1, 8] (at most s_final: no fuel stage), got {f!r}")
+    out["s_fuel"] = None if f is None else float(f)
     return out
 
 
@@ -67,7 +71,8 @@ def make_tasks(tours, settings: dict | None = None) -> list[ShootTask]:
         tour = t if isinstance(t, Tour) else tour_from_dict(t, source=f"shoot tour {i}")
         doc = Tour(tour.launch_mjd, tour.events, tour.launch_vinf_kms).to_dict()
         tid = f"shoot-{i:03d}-{_tour_digest(doc)}"
-        tasks.append(ShootTask(tid, {"task_id": tid, "tour": doc, "s_final": st["s_final"], "max_drops": st["max_drops"]}))
+        tasks.append(ShootTask(tid, {"task_id": tid, "tour": doc, "s_final": st["s_final"], "s_fuel": st["s_fuel"],
+                                     "max_drops": st["max_drops"]}))
     return tasks
 
 
@@ -77,8 +82,9 @@ def run_task(params: dict, on_step=None) -> dict:
     ``converged`` says whether a trajectory came out; ``rows`` (n x 11) and ``summary`` are its solution
     files' contents; ``validation`` the independent validator's report on them."""
     tour = tour_from_dict(params["tour"], source="shoot task")
-    conv = convert_tour(tour, s_final=float(params.get("s_final", S_FINAL)), max_drops=int(params.get("max_drops", 8)),
-                        on_step=on_step)
+    s_fuel = params.get("s_fuel", S_FUEL)
+    conv = convert_tour(tour, s_final=float(params.get("s_final", S_FINAL)), s_fuel=None if s_fuel is None else float(s_fuel),
+                        max_drops=int(params.get("max_drops", 8)), on_step=on_step)
     data = {"converged": bool(conv.success), "status": int(conv.status), "message": conv.message, "K": int(conv.K),
             "K_before": int(conv.K_before), "final_mass_kg": _num(conv.final_mass_kg),
             "dropped": [{"body": d.body, "mjd": d.mjd, "reason": d.reason} for d in conv.dropped],

@@ -24,16 +24,16 @@ def converted():
 def test_lowthrust_example_converts_through_every_stage(converted):
     tour, conv, steps = converted
     assert conv.success, conv.message
-    assert [s.name for s in conv.stages] == ["relax", "eps", "eta", "gamma", "s"]
+    assert [s.name for s in conv.stages] == ["relax", "eps", "eta", "gamma", "s", "fuel"]
     assert all(s.success for s in conv.stages)
     assert conv.K == conv.K_before == 2 and not conv.dropped
-    assert conv.settings.s == 2.5 and conv.settings.beta == pytest.approx(np.pi / 2)
+    assert conv.settings.s == 6.0 and conv.settings.beta == pytest.approx(np.pi / 2)
     assert conv.nit < 200 and conv.njev < 150  # bounded work, not wall time
     assert 0 < conv.max_thrust_n < 0.135
     # the conversion costs propellant over the impulsive tour, but not much
     assert conv.final_mass_kg < conv.impulsive_mass_kg
     assert conv.impulsive_mass_kg - conv.final_mass_kg < 0.2 * (1500 - conv.impulsive_mass_kg)
-    assert steps and {s.stage for s in steps} >= {"eps", "gamma", "s"}
+    assert steps and {s.stage for s in steps} >= {"eps", "gamma", "s", "fuel"}
     assert len(conv.history) == len(steps)
 
 
