@@ -81,7 +81,7 @@ def _shoot(args) -> int:
     else:
         print(f"solution K = {conv.K} ({conv.K - 1} flybys + rendezvous; {conv.K_before} in the tour), final mass "
               f"{conv.final_mass_kg:.3f} kg (impulsive tour {conv.impulsive_mass_kg:.3f} kg), largest thrust "
-              f"{conv.max_thrust_n:.5f} N, {conv.nit} Newton iterations, {conv.wall_s:.1f} s")
+              f"{conv.max_thrust_n:.7f} N, {conv.nit} Newton iterations, {conv.wall_s:.1f} s")
         for d in conv.dropped:
             print(f"  dropped {d.body} (MJD {d.mjd:.3f}): {d.reason}")
         print(f"  written to {out}")

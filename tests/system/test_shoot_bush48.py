@@ -14,7 +14,7 @@ def test_bush48_flies_at_least_47_asteroids_and_validates(tmp_path):
     conv = convert_tour(tour)
     assert conv.success, conv.message
     assert conv.K >= 47 and len(conv.dropped) == conv.K_before - conv.K
-    assert conv.final_mass_kg > 560.0
+    assert conv.final_mass_kg > 585.0
     assert conv.max_thrust_n < 0.135
     write_solution(tmp_path, solution_rows(conv), solution_summary(conv))
     report = validate_solution(tmp_path)
