@@ -4,7 +4,7 @@ For greedy impulsive tours of 10, 20 and 45 legs (legs of 30-90 days, the GTOC4 
 energy-optimal solution's neighbourhood: the time of one Jacobian (the complex-step integration of every arc,
 and the small start/end maps and the sparse assembly) and of one sparse LU solve, the number of unknowns and
 the Jacobian's fill; then the whole eps stage (impulses -> energy-optimal thrust) with its Newton iteration
-count. The conversion of a feasible tour end to end is timed too (the shipped lowthrust example).
+count. The conversions of the shipped lowthrust (2 asteroids) and bush48 (48) tours end to end are timed too.
 
     python benchmarks/bench_shooting.py [--legs 10 20 45] [--repeat 3]
 
@@ -69,13 +69,21 @@ def main(argv=None):
                   f"{1e3 * row['jacobian_s']:.1f} ms (integration {1e3 * row['integration_s']:.1f} ms), sparse LU solve "
                   f"{1e3 * row['linear_algebra_s']:.2f} ms; eps stage {row['eps_stage_s']:.2f} s, {nit} Newton iterations"
                   f"{'' if res.success else ' (FAILED: ' + res.message + ')'}", flush=True)
-    t0 = time.perf_counter()
-    conv = convert_tour(read_tour(example_tours()["lowthrust"]))
-    t_ex = time.perf_counter() - t0
+    ends = {}
+    for name in ("lowthrust", "bush48"):
+        t0 = time.perf_counter()
+        conv = convert_tour(read_tour(example_tours()[name]))
+        ends[name] = {"wall_s": time.perf_counter() - t0, "integration_s": conv.integration_s, "newton_iterations": conv.nit,
+                      "K_before": conv.K_before, "K": conv.K, "final_mass_kg": conv.final_mass_kg,
+                      "impulsive_mass_kg": conv.impulsive_mass_kg, "dropped": [d.body for d in conv.dropped],
+                      "stages": [(s.name, s.success, s.n_steps, s.nit, round(s.wall_s, 3)) for s in conv.stages]}
     if args.json:
-        print(json.dumps({"scaling": rows, "lowthrust_example_s": t_ex, "lowthrust_newton_iterations": conv.nit}, indent=2))
+        print(json.dumps({"scaling": rows, "conversions": ends}, indent=2))
     else:
-        print(f"lowthrust example end to end: {t_ex:.2f} s, {conv.nit} Newton iterations, K = {conv.K}, {conv.final_mass_kg:.3f} kg")
+        for name, e in ends.items():
+            print(f"{name}: K {e['K_before']} -> {e['K']} ({e['final_mass_kg']:.3f} kg; impulsive {e['impulsive_mass_kg']:.3f} kg), "
+                  f"{e['wall_s']:.2f} s ({e['integration_s']:.2f} s integrating), {e['newton_iterations']} Newton iterations, "
+                  f"dropped {e['dropped'] or 'none'}")
 
 
 if __name__ == "__main__":
