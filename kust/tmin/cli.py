@@ -10,7 +10,7 @@ from ..errors import InputError
 
 def register(parser):
     """Minimum-thrust problems of the second seed (Earth-Moon transfers; heliocentric leg feasibility)."""
-    sub = parser.add_subparsers(dest="tmin_command", metavar="{eml1,lunar,leg}")
+    sub = parser.add_subparsers(dest="tmin_command", metavar="{eml1,lunar,leg,halo}")
 
     p = sub.add_parser("eml1", help="geocentric and selenocentric osculating elements of EML1 at an epoch")
     p.add_argument("--utc", default="2021-09-18T12:00:00", help="epoch, ISO UTC (default: the seed's 2021-09-18T12:00:00)")
@@ -47,6 +47,13 @@ def register(parser):
     p.add_argument("--tmax", type=float, default=None, help="available thrust, N, for the feasibility verdict (default: GTOC4 0.135)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_leg)
+
+    p = sub.add_parser("halo", help="minimum-thrust transfer from a 42164 km circular orbit to a halo orbit's manifold (Table 3)")
+    p.add_argument("--orbit", required=True, metavar="NAME", help="L1HO, L1NRHO or L2HO")
+    p.add_argument("--candidates", type=int, default=1, help="entry states (best by the proxy first) solved; the lowest T_min is kept")
+    p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_halo)
 
 
 def _eml1(args) -> int:
@@ -147,4 +154,33 @@ def _leg(args) -> int:
             print(f"Tmin = {out['thrust_N']:.6f} N ({out['revs']} revs); with Tmax = {out['tmax_N']} N the leg is {verdict}")
         else:
             print("no candidate converged")
+    return 0 if out["converged"] else 1
+
+
+def _halo(args) -> int:
+    from .halo import ORBITS
+    from .halo_transfer import HaloTransferProblem, solve_halo_transfer
+
+    if args.orbit not in ORBITS:
+        raise InputError(f"--orbit: expected one of {', '.join(ORBITS)}, got {args.orbit!r}")
+    if args.candidates < 1:
+        raise InputError(f"--candidates: expected a positive integer, got {args.candidates}")
+    res = solve_halo_transfer(HaloTransferProblem(orbit=args.orbit, n_candidates=args.candidates))
+    if args.history:
+        with open(args.history, "w") as fh:
+            json.dump(res.history_dict(), fh)
+    out = res.summary()
+    if args.json:
+        print(json.dumps(out))
+        return 0 if out["converged"] else 1
+    print(f"{args.orbit}: period {out['period_days']:.4f} d, Jacobi {out['jacobi_kms2']:.7f} km^2/s^2, "
+          f"largest |Floquet multiplier| {out['floquet_max']:.4f}")
+    print(f"  Tmin leg: {'converged' if out['converged'] else 'NOT converged'} ({res.message})")
+    if out["converged"]:
+        print(f"  thrust         {out['thrust_N']:.5f} N (m0 {out['m0_kg']:.1f} kg)")
+        print(f"  mass ratio     {out['mu_k']:.5f}")
+        print(f"  thrust phase   {out['thrust_days']:.3f} d, coast {out['coast_days']:.1f} d, total {out['total_days']:.3f} d")
+        print(f"  revolutions    {out['revs']:.5f}")
+        print(f"  entry          phase {out['entry_phase']:.4f} side {out['entry_side']:+d} ({out['entry_kind']} direction), "
+              f"initial node {out['raan0_deg']:.3f} deg")
     return 0 if out["converged"] else 1
