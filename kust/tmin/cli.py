@@ -50,7 +50,7 @@ def register(parser):
 
     p = sub.add_parser("halo", help="minimum-thrust transfer from a 42164 km circular orbit to a halo orbit's manifold (Table 3)")
     p.add_argument("--orbit", required=True, metavar="NAME", help="L1HO, L1NRHO or L2HO")
-    p.add_argument("--candidates", type=int, default=1, help="entry states (best by the proxy first) solved; the lowest T_min is kept")
+    p.add_argument("--candidates", type=int, default=2, help="entry states (best by the proxy first) solved, the lowest T_min kept (default 2)")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_halo)
