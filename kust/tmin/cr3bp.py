@@ -12,8 +12,9 @@ frame (ICRF axes, geocentric, ``to_inertial``/``from_inertial``) at an epoch is 
 state (r_M, v_M) there: axes x = r_M/|r_M|, z = r_M x v_M/|r_M x v_M|, y = z x x; the frame pulsates
 with the instantaneous distance l = |r_M| and rotates with the instantaneous rate w = |r_M x v_M|/l^2,
 so a synodic state (rho, rho') with geocentric position rho_E = rho + mu e_x maps to r = l A rho_E,
-v = l' A rho_E + l w A (e_z x rho_E + rho'). That is the definition of EML1 that reproduces the paper's Table 1 (``eml1``, definition A):
-a point at rest in this frame moves with the same fraction of the Moon's geocentric state.
+v = l' A rho_E + l w A (e_z x rho_E + rho') (synodic velocities in units of l w). That is the definition
+of EML1 that reproduces the paper's Table 1 (``eml1``, definition A): a point at rest in this frame moves
+with the same fraction of the Moon's geocentric state.
 """
 
 from __future__ import annotations

@@ -141,7 +141,7 @@ class HaloTransferResult:
             "entry_kind": self.entry.point.kind if self.entry else None,
             "entry_a_km": self.entry.a_km if self.entry else None,
             "entry_inc_deg": self.entry.inc_deg if self.entry else None,
-            "raan0_deg": self.raan_deg,
+            "raan0_deg": self.raan_deg if math.isfinite(self.raan_deg) else None,
             "period_days": self.orbit.period_days,
             "jacobi_kms2": self.orbit.jacobi_kms2,
             "floquet_max": self.orbit.floquet_max,
