@@ -17,7 +17,8 @@ adaptive steps, every Newton and continuation step recorded:
 A flyby the bounded law cannot pass (the ``gamma`` stage stops short) is found from the thrust demand: the
 leg whose largest chi is highest at the last solution reached is saturated; of the flybys at its ends the
 one whose removal costs the impulsive tour least (:func:`kust.tour.evaluate.evaluate_tour` at the remaining
-epochs) is dropped, with the reason recorded, and the conversion starts again from the reduced tour,
+epochs) is dropped, with the reason recorded, and the conversion starts again from the reduced tour (likewise when the
+trajectory is flown but ends below the 500 kg dry mass: the most strained flyby costs the most propellant),
 re-timed by :func:`kust.tour.optimize.optimize_epochs` when it is short (``RETIME_MAX_EVENTS``; on a long
 tour that costs a minute, and the flyby epochs are free in the boundary-value problem anyway).
 
@@ -34,7 +35,7 @@ import numpy as np
 
 from .. import bodies as Bd
 from .. import constants as C
-from ..shooting import Step, continuation, newton
+from ..shooting import POLISH_FAILED, ContinuationResult, Step, continuation, newton
 from ..tour.model import Event, Tour
 from ..tour.evaluate import evaluate_tour
 from ..tour.optimize import optimize_epochs
@@ -52,12 +53,19 @@ RETIME_MAX_EVENTS = 12
 """A reduced tour of at most this many events is re-timed for least impulsive dv before it is converted again
 (seconds); a longer one keeps its epochs (a re-timing costs a minute there, and the boundary-value problem
 frees the flyby epochs itself)."""
+POLISH_RTOL = 1e-12
+RETRY_FROM = 0.75
+"""A stage that stops after this fraction of its path is continued with finer steps before it is called failed."""
 GAMMA_DSTEP_MIN = 0.01
 """Smallest step of the gamma continuation (in its path parameter, 0..1): a stage that needs smaller steps
 is stopped by a saturated leg, and finding that out sooner leaves more time for the reduced tour."""
 ROW_DAYS = 0.25
-"""Spacing of the rows of a written trajectory: the thrust is linear between rows, and at this spacing the
-interpolation error of the s = 2.5 law stays far inside the file's defect tolerances."""
+"""Spacing of the rows of a written trajectory (the thrust is linear between rows)."""
+THRUST_INTERP_TOL_N = 3e-5
+"""Where the thrust at an interval's midpoint departs from the straight line by more than this, the interval is
+halved: a thrust error dT over 0.25 d moves the velocity by about dT/m * 21600 s, 1.3e-6 km/s at 500 kg, a
+tenth of the file's velocity tolerance."""
+ROW_REFINE_LEVELS = 3
 
 
 @dataclass(frozen=True)
@@ -144,11 +152,36 @@ class _Progress:
 
 
 def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
+    """One continuation stage p0 -> p1, its final Newton on a tighter integration (rtol 1e-12: the noise floor
+    of a 10-year multipoint problem), and two rescues before it is called failed: a stage that got at least
+    RETRY_FROM of the way is continued from where it stopped with steps a hundred times smaller, and a path
+    that arrived but whose polish stalled is polished again with more iterations."""
     t0 = time.perf_counter()
-    res = continuation(problem, z, p0, p1, homotopy=False, tol=tol, stage=name, history=progress, **kw)
+    polish = bvp.MultipointProblem(problem.spec, replace(problem.settings, rtol=POLISH_RTOL, atol=POLISH_RTOL * 0.1))
+    res = continuation(problem, z, p0, p1, homotopy=False, tol=tol, stage=name, history=progress, polish=polish, **kw)
+    counts = [res.n_steps, res.nfev, res.njev]
+    hist = list(res.history)
+    frac = (float(res.param) - p0) / (p1 - p0) if p1 != p0 else 1.0
+    if not res.success and res.status == POLISH_FAILED:
+        pol = newton(polish, res.x, p1, tol=tol, max_iter=40, stage=name + "/polish", history=progress)
+        hist += pol.history
+        counts[1] += pol.nfev
+        counts[2] += pol.njev
+        if pol.success:
+            res = ContinuationResult(pol.x, True, 0, "converged (second polish)", p1, res.n_steps, res.nfev + pol.nfev,
+                                     res.njev + pol.njev, tuple(hist))
+    elif not res.success and frac >= RETRY_FROM:
+        kw2 = {**kw, "dstep0": 0.02, "dstep_min": kw.get("dstep_min", 1e-4) / 100.0}
+        again = continuation(problem, res.x, float(res.param), p1, homotopy=False, tol=tol, stage=name + "/retry",
+                             history=progress, polish=polish, **kw2)
+        hist += again.history
+        counts = [counts[0] + again.n_steps, counts[1] + again.nfev, counts[2] + again.njev]
+        if again.success or float(again.param) > float(res.param):
+            res = again
     progress.absorb(problem)
-    out = StageOutcome(name, problem.settings.param, p0, p1, float(res.param), bool(res.success), int(res.n_steps),
-                       sum(1 for s in res.history if s.iteration > 0), int(res.nfev), int(res.njev), res.message,
+    progress.absorb(polish)
+    out = StageOutcome(name, problem.settings.param, p0, p1, float(res.param), bool(res.success), int(counts[0]),
+                       sum(1 for s in hist if s.iteration > 0), int(counts[1]), int(counts[2]), res.message,
                        time.perf_counter() - t0)
     return res, out
 
@@ -297,55 +330,74 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
         if res.success:
             z = res.x
             prob.settings = prob.settings.with_param(BETA_BOUNDED)
-            break
-        # a strained flyby: find the saturated leg at the last point reached and drop a flyby next to it
-        reached = float(res.param)
-        zr = res.x
-        probr = bvp.MultipointProblem(spec, bvp.Settings(law=bounded, eps=1.0, eta=eta, beta=reached, s=1.0, param="beta"))
-        try:
-            demand = leg_demand(probr, zr)
-        except RuntimeError:
-            demand = np.zeros(spec.K)
-        order = np.argsort(-demand)
-        choice = None
-        for leg in order[:2] + 1:
-            best = None
-            for i in _drop_candidates(current, int(leg)):
-                cand = _without(current, i)
-                ev_c = evaluate_tour(cand, table=table)
-                if ev_c.status == 0 and (best is None or ev_c.total_dv_kms < best[1].total_dv_kms):
-                    best = (i, ev_c)
-            if best is not None:
-                choice = (int(leg), best)
-                break
+            prob, z, message = _sharpen(spec, prob, z, eta, s_final, s_fuel, progress, tol, max_steps, stages)
+            mass = float(_final_state(prob, z)[6] * D.M0_KG)
+            if mass >= C.GTOC4_MDRY_KG:
+                return finish(True, 0, message, prob, z, spec, imp_mass)
+            # flown, but below the dry mass: the most strained flyby costs the most propellant
+            why = f"the final mass {mass:.3f} kg is below {C.GTOC4_MDRY_KG:g} kg"
+            status, probr, zr = 6, prob, z
+        else:
+            # a strained flyby: find the saturated leg at the last point reached and drop a flyby next to it
+            reached = float(res.param)
+            why = f"the gamma continuation stopped at gamma = {1 / max(reached, 1e-300):.4g}"
+            status, zr = 4, res.x
+            probr = bvp.MultipointProblem(spec, bvp.Settings(law=bounded, eps=1.0, eta=eta, beta=reached, s=1.0, param="beta"))
+        choice, demand = _choose_drop(current, probr, zr, table)
         if choice is None or len(dropped) >= max_drops:
-            why = "no flyby left to drop" if choice is None else f"{max_drops} flybys dropped already"
-            return finish(False, 4, f"the bounded-thrust continuation stopped at gamma = {1 / max(reached, 1e-300):.4g} and {why}",
-                          probr, zr, spec, imp_mass)
+            left = "no flyby left to drop" if choice is None else f"{max_drops} flybys dropped already"
+            return finish(False, status, f"{why} and {left}", probr, zr, spec, imp_mass)
         leg, (i, opt) = choice
         if len(opt.tour.events) <= RETIME_MAX_EVENTS:
             opt = optimize_epochs(opt.tour).evaluation
         names = (Bd.EARTH,) + current.bodies
         ev_drop = current.events[i]
         dropped.append(Drop(ev_drop.body, ev_drop.mjd,
-                            f"the gamma continuation stopped at gamma = {1 / max(reached, 1e-300):.4g}: leg {leg} "
-                            f"({names[leg - 1]} -> {names[leg]}) saturated (largest chi {demand[leg - 1]:.3g}); dropping "
-                            f"{ev_drop.body} costs the impulsive tour least (total dv {opt.total_dv_kms:.4f} km/s)"))
+                            f"{why}: leg {leg} ({names[leg - 1]} -> {names[leg]}) saturated (largest chi "
+                            f"{demand[leg - 1]:.3g}); dropping {ev_drop.body} costs the impulsive tour least (total dv "
+                            f"{opt.total_dv_kms:.4f} km/s)"))
         current = opt.tour
+
+
+def _sharpen(spec, prob, z, eta, s_final, s_fuel, progress, tol, max_steps, stages):
+    """The s and fuel stages from the bounded law at s = 1; a stage that fails is tried once more to half its
+    target. Returns (problem at the last s reached, z, message)."""
     message = "converged"
     s_now = 1.0
     for name, s_to in (("s", s_final), ("fuel", s_fuel)):
         if s_to is None or s_to <= s_now:
             continue
-        prob_s = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=s_now, param="s"))
-        res, out = _run_stage(name, prob_s, z, s_now, s_to, progress, tol, max_steps=max_steps)
-        stages.append(out)
-        if not res.success:  # keep the last law reached
-            message = f"converged at s = {s_now:g} (the {name} stage to s = {s_to:g}: {res.message})"
+        for target, tag in ((s_to, name), (0.5 * (s_now + s_to), name + "/half")):
+            prob_s = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=s_now,
+                                                              param="s"))
+            res, out = _run_stage(tag, prob_s, z, s_now, target, progress, tol, max_steps=max_steps)
+            stages.append(out)
+            if res.success:
+                z, s_now, prob = res.x, target, prob_s
+                prob.settings = prob.settings.with_param(target)
+                break
+        if s_now < s_to:  # keep the last law reached
+            message = f"converged at s = {s_now:g} (the {name} stage to s = {s_to:g} did not converge)"
             break
-        z, s_now, prob = res.x, s_to, prob_s
-        prob.settings = prob.settings.with_param(s_to)
-    return finish(True, 0, message, prob, z, spec, imp_mass)
+    return prob, z, message
+
+
+def _choose_drop(current, probr, zr, table):
+    """(leg, (event index, evaluation of the reduced tour)) of the flyby to drop, and the legs' demand: of the
+    flybys at the ends of the most saturated leg (then the next), the one whose removal costs least."""
+    try:
+        demand = leg_demand(probr, zr)
+    except RuntimeError:
+        demand = np.zeros(probr.spec.K)
+    for leg in np.argsort(-demand)[:2] + 1:
+        best = None
+        for i in _drop_candidates(current, int(leg)):
+            ev_c = evaluate_tour(_without(current, i), table=table)
+            if ev_c.status == 0 and (best is None or ev_c.total_dv_kms < best[1].total_dv_kms):
+                best = (i, ev_c)
+        if best is not None:
+            return (int(leg), best), demand
+    return None, demand
 
 
 def _events_at(problem, z, tour: Tour):
@@ -387,7 +439,7 @@ def solution_rows(conv: Conversion, row_days=ROW_DAYS) -> np.ndarray:
         ta, tb = float(ta), float(tb)
         n = max(1, int(math.ceil((tb - ta) * D.TU_DAYS / row_days - 1e-9)))
         ts = ta + (tb - ta) * np.arange(n + 1) / n
-        y = _arc_rows(problem, z, j, ts)
+        ts, y = _refined_rows(problem, z, j, ts, st)
         if j + 1 < n_nodes:
             ts, y = ts[:-1], y[:-1]  # the next arc starts here
         T = D.thrust_newtons(y, st.law, st.beta, st.s)
@@ -395,6 +447,28 @@ def solution_rows(conv: Conversion, row_days=ROW_DAYS) -> np.ndarray:
                                 y[:, 6] * D.M0_KG, T])
         parts.append(rows)
     return np.vstack(parts)
+
+
+def _refined_rows(problem, z, j, ts, st, levels=ROW_REFINE_LEVELS):
+    """Rows of arc j at the epochs ts, with a midpoint added wherever the thrust there departs from the
+    straight line between its neighbours by more than THRUST_INTERP_TOL_N (the file's thrust is linear between
+    rows), halving such intervals up to ``levels`` times."""
+    y = _arc_rows(problem, z, j, ts)
+    for _ in range(levels):
+        mids = 0.5 * (ts[:-1] + ts[1:])
+        both = np.empty(2 * len(ts) - 1)
+        both[0::2] = ts
+        both[1::2] = mids
+        yb = _arc_rows(problem, z, j, both)
+        T = D.thrust_newtons(yb, st.law, st.beta, st.s)
+        dev = np.linalg.norm(T[1::2] - 0.5 * (T[0:-1:2] + T[2::2]), axis=1)
+        keep = dev > THRUST_INTERP_TOL_N
+        if not keep.any():
+            break
+        sel = np.ones(len(both), dtype=bool)
+        sel[1::2] = keep
+        ts, y = both[sel], yb[sel]
+    return ts, y
 
 
 def solution_summary(conv: Conversion) -> dict:
