@@ -54,6 +54,7 @@ RETIME_MAX_EVENTS = 12
 (seconds); a longer one keeps its epochs (a re-timing costs a minute there, and the boundary-value problem
 frees the flyby epochs itself)."""
 POLISH_RTOL = 1e-12
+SHARPEN_TRIES = 4
 RETRY_FROM = 0.75
 """A stage that stops after this fraction of its path is continued with finer steps before it is called failed."""
 GAMMA_DSTEP_MIN = 0.01
@@ -360,14 +361,16 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
 
 
 def _sharpen(spec, prob, z, eta, s_final, s_fuel, progress, tol, max_steps, stages):
-    """The s and fuel stages from the bounded law at s = 1; a stage that fails is tried once more to half its
-    target. Returns (problem at the last s reached, z, message)."""
+    """The s and fuel stages from the bounded law at s = 1; a stage that fails is tried again to half its
+    target, and from there to the target again (SHARPEN_TRIES attempts in all). Returns (problem at the last s
+    reached, z, message)."""
     message = "converged"
     s_now = 1.0
     for name, s_to in (("s", s_final), ("fuel", s_fuel)):
         if s_to is None or s_to <= s_now:
             continue
-        for target, tag in ((s_to, name), (0.5 * (s_now + s_to), name + "/half")):
+        target, tag = s_to, name
+        for _ in range(SHARPEN_TRIES):
             prob_s = bvp.MultipointProblem(spec, bvp.Settings(law=D.LAW_ARCTAN, eps=1.0, eta=eta, beta=BETA_BOUNDED, s=s_now,
                                                               param="s"))
             res, out = _run_stage(tag, prob_s, z, s_now, target, progress, tol, max_steps=max_steps)
@@ -375,7 +378,11 @@ def _sharpen(spec, prob, z, eta, s_final, s_fuel, progress, tol, max_steps, stag
             if res.success:
                 z, s_now, prob = res.x, target, prob_s
                 prob.settings = prob.settings.with_param(target)
-                break
+                if s_now >= s_to:
+                    break
+                target, tag = s_to, name  # from the halfway point, the whole way again
+            else:
+                target, tag = 0.5 * (s_now + target), name + "/half"
         if s_now < s_to:  # keep the last law reached
             message = f"converged at s = {s_now:g} (the {name} stage to s = {s_to:g} did not converge)"
             break
