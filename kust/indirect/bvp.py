@@ -143,6 +143,26 @@ class Layout:
         if self.nf != self.nz:
             raise AssertionError(f"unbalanced problem: {self.nz} unknowns, {self.nf} residuals")
 
+    def row_tolerances(self):
+        """Per-residual bounds (scaled) within which a point is a trajectory the solution file accepts: state
+        continuity at interior nodes to ~0.15 km, 1e-6 km/s and 1.5e-4 kg (the file's per-interval tolerances
+        are 1 km, 1e-5 km/s, 1e-3 kg), flyby and rendezvous positions to ~15 km (the rule is 1000 km), the
+        rendezvous velocity to ~1 cm/s (the rule is 1 m/s); the costate conditions only shape the control,
+        to 1e-3 (a thrust jump of ~0.1 % at a node, far inside the file's tolerances)."""
+        R, V, Mm, P = 1e-9, 3e-8, 1e-7, 1e-3
+        out = np.empty(self.nf)
+        for j, rs in enumerate(self.res_slices):
+            nxt = self.nodes[j + 1] if j + 1 < len(self.nodes) else None
+            if nxt is None:
+                tol = [100 * R] * 3 + [10 * V] * 3
+            elif nxt[0] == KIND_FLYBY:
+                tol = [100 * R] * 3 + [V] * 3 + [Mm] + [P] * 3 + [P]
+            else:
+                tol = [R] * 3 + [V] * 3 + [Mm] + [P] * 6
+            tol += [P] * (rs.stop - rs.start - len(tol))  # the free launch velocity's conditions
+            out[rs] = tol
+        return out
+
     def event_time(self, z, e, t0):
         """Epoch of event e (scaled, complex allowed via z)."""
         if e in self.t_index:

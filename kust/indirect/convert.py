@@ -19,8 +19,8 @@ leg whose largest chi is highest at the last solution reached is saturated; of t
 one whose removal costs the impulsive tour least (:func:`kust.tour.evaluate.evaluate_tour` at the remaining
 epochs) is dropped, with the reason recorded, and the conversion starts again from the reduced tour (likewise when the
 trajectory is flown but ends below the 500 kg dry mass: the most strained flyby costs the most propellant),
-re-timed by :func:`kust.tour.optimize.optimize_epochs` when it is short (``RETIME_MAX_EVENTS``; on a long
-tour that costs a minute, and the flyby epochs are free in the boundary-value problem anyway).
+re-timed by :func:`kust.tour.optimize.optimize_epochs` when it is short (``RETIME_MAX_EVENTS``); on a long
+tour (where that costs a minute) only the two epochs next to the dropped flyby are re-timed (Nelder-Mead).
 
 Units: km, km/s, kg, N, MJD in the results; the scaled units of ``dynamics`` inside.
 """
@@ -171,6 +171,13 @@ def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
         if pol.success:
             res = ContinuationResult(pol.x, True, 0, "converged (second polish)", p1, res.n_steps, res.nfev + pol.nfev,
                                      res.njev + pol.njev, tuple(hist))
+        else:
+            best = pol.x if pol.residual_max <= res_max(polish, res.x, p1) else res.x
+            f = polish.residual(best, p1)
+            if polish.last_status == 0 and np.all(np.abs(f) <= polish.layout.row_tolerances()):
+                res = ContinuationResult(best, True, 0, f"converged to the solution file's tolerances (max |f| = "
+                                         f"{float(np.max(np.abs(f))):.3g})", p1, res.n_steps, res.nfev + pol.nfev,
+                                         res.njev + pol.njev, tuple(hist))
     elif not res.success and frac >= RETRY_FROM:
         kw2 = {**kw, "dstep0": 0.02, "dstep_min": kw.get("dstep_min", 1e-4) / 100.0}
         again = continuation(problem, res.x, float(res.param), p1, homotopy=False, tol=tol, stage=name + "/retry",
@@ -185,6 +192,11 @@ def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
                        sum(1 for s in hist if s.iteration > 0), int(counts[1]), int(counts[2]), res.message,
                        time.perf_counter() - t0)
     return res, out
+
+
+def res_max(problem, z, param):
+    f = problem.residual(z, param)
+    return float(np.max(np.abs(f))) if problem.last_status == 0 and np.all(np.isfinite(f)) else math.inf
 
 
 def leg_demand(problem: bvp.MultipointProblem, z, n_per_arc=40):
@@ -232,6 +244,42 @@ def _with_free_vinf(spec, z):
     L = bvp.Layout(spec)
     k = L.u_slices[0].stop
     return np.concatenate([z[:k], spec.vinf, z[k:]])
+
+
+def _retime_local(tour: Tour, i: int, table, ev0):
+    """Re-time the two events next to a dropped flyby (i: the index, in ``tour.events``, of the event after it)
+    for least total impulsive dv, the other epochs fixed (Nelder-Mead on at most two epochs; each evaluation is
+    the whole tour's, ~50 ms). Returns the evaluation of the better tour."""
+    from scipy.optimize import minimize
+
+    evs = list(tour.events)
+    idx = [k for k in (i - 1, i) if 0 <= k < len(evs)]
+    epochs = [tour.launch_mjd] + [e.mjd for e in evs]
+    limit = tour.launch_mjd + C.GTOC4_MAX_DURATION_DAYS - 1e-3
+
+    def build(x):
+        new = list(evs)
+        for k, dx in zip(idx, x):
+            new[k] = Event(evs[k].body, evs[k].mjd + float(dx), evs[k].kind)
+        return Tour(tour.launch_mjd, tuple(new), tour.launch_vinf_kms)
+
+    def cost(x):
+        ep = list(epochs)
+        for k, dx in zip(idx, x):
+            ep[k + 1] = epochs[k + 1] + float(dx)
+        if np.any(np.diff(ep) < 5.0) or ep[-1] > limit:
+            return 1e3
+        ev = evaluate_tour(build(x), table=table)
+        return ev.total_dv_kms if ev.status == 0 and math.isfinite(ev.total_dv_kms) else 1e3
+
+    res = minimize(cost, np.zeros(len(idx)), method="Nelder-Mead",
+                   options={"initial_simplex": None if not idx else np.vstack([np.zeros(len(idx)), 10.0 * np.eye(len(idx))]),
+                            "xatol": 0.1, "fatol": 1e-4, "maxfev": 80})
+    if idx and res.fun < ev0.total_dv_kms:
+        ev = evaluate_tour(build(res.x), table=table)
+        if ev.status == 0:
+            return ev
+    return ev0
 
 
 def _drop_candidates(tour: Tour, leg: int):
@@ -351,6 +399,8 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
         leg, (i, opt) = choice
         if len(opt.tour.events) <= RETIME_MAX_EVENTS:
             opt = optimize_epochs(opt.tour).evaluation
+        else:
+            opt = _retime_local(opt.tour, i, table, opt)
         names = (Bd.EARTH,) + current.bodies
         ev_drop = current.events[i]
         dropped.append(Drop(ev_drop.body, ev_drop.mjd,
