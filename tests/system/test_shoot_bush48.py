@@ -1,4 +1,4 @@
-"""The shipped 48-asteroid bush tour flown at low thrust end to end (slow: about a minute on 2 free cores)."""
+"""The shipped bush tours (48 and 52 asteroids) flown at low thrust end to end (slow: a few minutes)."""
 
 import pytest
 
@@ -16,6 +16,16 @@ def test_bush48_flies_at_least_47_asteroids_and_validates(tmp_path):
     assert conv.K >= 47 and len(conv.dropped) == conv.K_before - conv.K
     assert conv.final_mass_kg > 585.0
     assert conv.max_thrust_n < 0.135
+    write_solution(tmp_path, solution_rows(conv), solution_summary(conv))
+    report = validate_solution(tmp_path)
+    assert report.ok, report.format()
+
+
+@pytest.mark.slow
+def test_bush52_flies_at_least_48_asteroids_and_validates(tmp_path):
+    conv = convert_tour(read_tour(example_tours()["bush52"]))
+    assert conv.success, conv.message
+    assert conv.K >= 48 and conv.final_mass_kg >= 500.0
     write_solution(tmp_path, solution_rows(conv), solution_summary(conv))
     report = validate_solution(tmp_path)
     assert report.ok, report.format()
