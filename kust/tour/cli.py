@@ -41,16 +41,25 @@ def register(parser):
     op.add_argument("--min-leg", type=float, default=1.0, metavar="DAYS", help="shortest leg allowed (default 1 day)")
     op.set_defaults(func=_optimize)
     gr = sub.add_parser("grow", help="grow and prune a bush of tours in this process; write the best tour",
-                        description="Grow the bush (seed steps 2-5) from stage-one transfers: each stage adds one asteroid by "
-                                    "close-approach search and Lambert legs, optimises the last epochs, prunes; the best tour "
-                                    "(most asteroids, then mass) ends with a rendezvous and is evaluated.")
-    src = gr.add_mutually_exclusive_group(required=True)
-    src.add_argument("--stage1", metavar="stage1.json", help="stage-one transfers (written by `kust run`)")
-    src.add_argument("--launch", metavar="MJD0:MJD1", help="screen stage one here over this launch interval (10-day steps)")
-    gr.add_argument("--stages", type=int, default=3, help="asteroids to add after the first (default 3)")
-    gr.add_argument("--keep", type=int, default=50, help="branches kept per stage (default 50; the seed kept 1000-1200)")
-    gr.add_argument("--children", type=int, default=5, help="children per branch (default 5)")
+                        description="Grow the bush (Grigoriev & Zapletin 2009, steps 1-5) in this process with the stage "
+                                    "functions of kust.tour.stages: stage one (screened here from the profile's grid unless "
+                                    "--stage1 or --launch is given), expansion stages (close approaches, Lambert legs, time "
+                                    "optimisation of the last epochs, the thrust capacity check), pruning after each, and the "
+                                    "rendezvous tried on late branches. Progress is printed per stage; Ctrl-C stops and keeps "
+                                    "the best complete tour found so far. The best tour (most asteroids, then mass) is evaluated "
+                                    "and written to --out; --bush writes the per-stage summary.")
+    gr.add_argument("--profile", default="quick", metavar="quick|full|FILE.toml",
+                    help="run profile (default quick): the grid, expansion, pruning and final-stage settings")
+    src = gr.add_mutually_exclusive_group()
+    src.add_argument("--stage1", metavar="stage1.json", help="stage-one transfers (written by `kust run`) instead of screening")
+    src.add_argument("--launch", metavar="MJD0:MJD1", help="screen stage one over this launch interval (the profile's grid otherwise)")
+    gr.add_argument("--stages", type=int, help="most asteroids to add after the first (default: the profile's max_stages)")
+    gr.add_argument("--keep", type=int, help="branches kept per stage, B (default: the profile's)")
+    gr.add_argument("--children", type=int, help="children kept per branch (default: the profile's)")
+    gr.add_argument("--no-capacity", action="store_true", help="turn the thrust capacity check off (impulsive rules only)")
     gr.add_argument("--out", metavar="TOUR.json", help="write the best tour, evaluated")
+    gr.add_argument("--bush", metavar="bush.json", help="write the per-stage summary and the best tours")
+    gr.add_argument("--quiet", action="store_true", help="no progress lines")
     gr.add_argument("--json", action="store_true", help="print the best tour as JSON")
     gr.set_defaults(func=_grow, max_revs=2)
 
@@ -101,34 +110,31 @@ def _report(args, res, doc) -> int:
 
 
 def _grow(args) -> int:
-    from . import bush, screening
-    from .evaluate import evaluate_tour
+    from . import screening
+    from .grow_cli import grow_command
 
     for name in ("stages", "keep", "children"):
-        if getattr(args, name) < 1:
-            raise InputError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise InputError(f"--{name}: expected a positive integer, got {v}")
+    transfers = None
     if args.stage1:
         _, transfers = screening.read_stage1(args.stage1)
-    else:
+        if not transfers:
+            raise InputError(f"{args.stage1}: no stage-one transfers to grow from")
+    launch = None
+    if args.launch:
         try:
-            t0, t1 = (float(x) for x in args.launch.split(":"))
+            launch = tuple(float(x) for x in args.launch.split(":"))
+            if len(launch) != 2:
+                raise ValueError
         except ValueError:
             raise InputError(f"--launch: expected MJD0:MJD1, got {args.launch!r}") from None
-        grid = screening.resolve_grid({"launch_first_mjd": t0, "launch_last_mjd": t1})
-        transfers = screening.merge_stage1(screening.screen(t.params).candidates for t in screening.make_tasks(grid))
-    if not transfers:
-        raise InputError("stage one: no transfers to grow from")
-    res = bush.grow(transfers, args.stages, {"max_children": args.children}, {"keep": args.keep})
-    if not args.json:
-        print(f"stage 1: {len(transfers)} transfers")
-        for st in res.stages:
-            print(f"stage {st['stage']}: {st['n_parents']} branches -> {st['n_children']} children -> {st['n_kept']} kept "
-                  f"(best dv {st['best_dv_kms']:.4f} km/s, shortest {st['shortest_days']:.1f} d)")
-    if res.final is None:
-        print("no branch keeps 500 kg", file=sys.stderr)
+    res, ev, doc = grow_command(args, transfers, launch)
+    if res.best is None:
+        print("no complete tour found (none kept 500 kg, ended in time and fitted the engine)", file=sys.stderr)
         return 1
-    ev = evaluate_tour(res.final.to_tour(), max_revs=args.max_revs)
-    return _report(args, ev, ev.to_dict())
+    return _report(args, ev, doc)
 
 
 def _check_revs(args):

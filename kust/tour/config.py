@@ -128,7 +128,7 @@ class ExpandConfig(_Config):
     min_step_days: float = _spec("float", 0.25, min=0.0, closed=False)
     max_shift_days: float = _spec("float", 40.0, min=0.0)
     max_iter: int = _spec("int", 40, min=0)
-    capacity_penalty: float = _spec("float", 1.0, min=0.0)
+    capacity_penalty: float = _spec("float", 10.0, min=0.0)
     parents_per_task: int = _spec("int", 64, min=1)
 
     def validate(self):
@@ -165,7 +165,7 @@ class PruneConfig(_Config):
     duration_slack_days: float = _spec("float", 325.0, min=0.0)
     mass_slope_kg_per_year: float = _spec("float", 92.0, min=0.0)
     distinct_days: float = _spec("float", 30.0, min=0.0, closed=False)
-    rank_kg_per_year: float = _spec("float", 60.0, min=0.0)
+    rank_kg_per_year: float = _spec("float", 120.0, min=0.0)
     launch_window_days: float = _spec("float", 120.0, min=0.0, closed=False)
     launch_share: float = _spec("float", 0.2, min=0.0, max=1.0, closed=False)
     prefix_len: int = _spec("int", 2, min=1)

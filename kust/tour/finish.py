@@ -28,7 +28,7 @@ from .. import constants as C
 from ..errors import InputError
 from ..lambert import izzo2015
 from .bush import Branch
-from .capacity import branch_excess, required_thrust
+from .capacity import branch_excess, leg_capacity, required_thrust
 from .config import CapacityConfig, ExpandConfig, FinishConfig
 from .evaluate import rocket_mass
 from .expand import apply_windows, close_approaches_batch, make_windows, optimize_windows
@@ -156,6 +156,10 @@ def _new_endings(branches, fcfg: FinishConfig, ecfg: ExpandConfig, cap: Capacity
     r2, v2b = ast.state_at(bj, t_k[pj] + tj)
     lam = izzo2015(r_k[pj], r2, tj * C.DAY, C.MU_SUN, max_revs=fcfg.max_revs)
     cost = (np.linalg.norm(lam.v1 - v_k[pj][:, None, :], axis=2) + np.linalg.norm(lam.v2 - v2b[:, None, :], axis=2))
+    if cap.enabled:  # the rendezvous impulse must fit on the final leg: score what does not
+        mass = np.array([b.mass_kg for b in branches])[pj]
+        room = leg_capacity(tj, mass, cap.thrust_n, cap.duty)[:, None]
+        cost = cost + ecfg.capacity_penalty * np.maximum(0.0, np.linalg.norm(lam.v2 - v2b[:, None, :], axis=2) - room)
     cost = np.where(lam.ok, cost, np.inf)
     col = np.argmin(cost, axis=1)
     best = cost[np.arange(len(pj)), col]

@@ -315,15 +315,30 @@ def best_transfers(kept) -> list:
 
 
 def canonical_line(t: Transfer) -> str:
-    """The canonical encoding of one transfer (compact JSON, sorted keys; floats as shortest repr)."""
+    """The encoding of one transfer in stage1.json (compact JSON, sorted keys; floats as shortest repr)."""
     return json.dumps(t.as_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
+DIGEST_DECIMALS = 6
+"""The digest hashes floats rounded to this many decimals (MJD to 0.0864 s, km/s to 1 mm/s)."""
+
+
+def digest_line(t: Transfer) -> str:
+    """The canonical form of one transfer for the digest: :func:`canonical_line` with every float
+    rounded to ``DIGEST_DECIMALS`` decimals, so the last bits of a float (which differ between machines
+    and libm builds) do not change it."""
+    d = t.as_dict()
+    d = {k: ([round(x, DIGEST_DECIMALS) + 0.0 for x in v] if isinstance(v, list) else
+             round(v, DIGEST_DECIMALS) + 0.0 if isinstance(v, float) else v) for k, v in d.items()}
+    return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
 def stage1_digest(kept) -> str:
-    """sha256 (hex) of the kept set: its canonical lines joined by newlines, in the given order."""
+    """sha256 (hex) of the kept set: the :func:`digest_line` of each transfer joined by newlines, in the
+    given order (floats rounded to ``DIGEST_DECIMALS`` decimals)."""
     h = hashlib.sha256()
     for t in kept:
-        h.update(canonical_line(Transfer.from_dict(t)).encode())
+        h.update(digest_line(Transfer.from_dict(t)).encode())
         h.update(b"\n")
     return h.hexdigest()
 

@@ -402,7 +402,7 @@ def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None 
     """Grow a bush in this process with the stage functions: stage one (screened here unless
     ``transfers`` are given), expansion stages up to ``max_stages`` more asteroids (default
     ``cfg.prune.max_stages``), the final stage on late branches after every stage and on the last kept
-    set. ``progress(summary)`` is called after each stage. Ctrl-C (KeyboardInterrupt) stops the growth
+    set (it may add one more asteroid on a long final leg: at most max_stages + 2 in all). ``progress(summary)`` is called after each stage. Ctrl-C (KeyboardInterrupt) stops the growth
     and returns what was found so far with ``interrupted`` set."""
     n_stages = cfg.prune.max_stages if max_stages is None else int(max_stages)
     out = GrowResult([], [], [])
@@ -431,8 +431,7 @@ def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None 
             last = not children or stage == n_stages + 1
             finish_on = Finish.late(kept if not children else children, cfg, last)
             if finish_on:
-                add = len(finish_on[0].bodies) < n_stages + 1
-                _finish(out, finish_on, cfg, stage, add, report)
+                _finish(out, finish_on, cfg, stage, True, report)
             if not children:
                 break
             kept = children

@@ -141,7 +141,10 @@ def test_digest_and_document_are_canonical(tmp_path, small_run):
     d = S.stage1_digest(kept)
     assert d == S.stage1_digest([t.as_dict() for t in kept]) and len(d) == 64
     t0 = kept[0]
-    nudged = S.Transfer(t0.body, t0.launch_mjd, t0.arrival_mjd, (math.nextafter(t0.vinf_kms[0], 9.0),) + t0.vinf_kms[1:], t0.vinf_norm_kms)
+    # the digest hashes values rounded to DIGEST_DECIMALS: the last bit of a float does not change it, a mm/s does
+    last_bit = S.Transfer(t0.body, t0.launch_mjd, t0.arrival_mjd, (math.nextafter(t0.vinf_kms[0], 9.0),) + t0.vinf_kms[1:], t0.vinf_norm_kms)
+    assert S.stage1_digest([last_bit] + kept[1:]) == d
+    nudged = S.Transfer(t0.body, t0.launch_mjd, t0.arrival_mjd, (t0.vinf_kms[0] + 1e-5,) + t0.vinf_kms[1:], t0.vinf_norm_kms)
     assert S.stage1_digest([nudged] + kept[1:]) != d
     n = S.grid_size(grid)["n_problems"]
     p1, p2 = tmp_path / "a.json", tmp_path / "b.json"
