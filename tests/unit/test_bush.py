@@ -107,17 +107,44 @@ def test_branch_dict_round_trip_and_errors(first_stage):
         bush.Branch.from_dict({})
 
 
-def test_cli_grow_writes_a_valid_tour(tmp_path):
+SMALL_PROFILE = """
+[run]
+name = "small"
+[coordinator.stage1]
+launch_first_mjd = 59000.0
+launch_last_mjd = 59200.0
+launch_step_days = 20.0
+chunk_bodies = 400
+[coordinator.prune]
+keep = 24
+max_stages = 3
+[coordinator.finish]
+late_days = 3652.5
+n_targets = 4
+"""
+
+
+def test_cli_grow_writes_a_tour_that_evaluate_accepts(tmp_path):
     import json
     import subprocess
     import sys
 
-    out = tmp_path / "best.json"
-    res = subprocess.run([sys.executable, "-m", "kust", "tour", "grow", "--launch", "59000:59040", "--stages", "2", "--keep", "6",
-                          "--children", "3", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    prof = tmp_path / "small.toml"
+    prof.write_text(SMALL_PROFILE)
+    out, summary = tmp_path / "best.json", tmp_path / "bush.json"
+    res = subprocess.run([sys.executable, "-m", "kust", "tour", "grow", "--profile", str(prof), "--out", str(out), "--bush", str(summary)],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     doc = json.loads(out.read_text())
-    assert doc["totals"]["K"] == 3 and doc["violations"] == []
-    assert "stage 3:" in res.stdout
+    assert doc["totals"]["K"] >= 3 and doc["violations"] == [] and doc["bush"]["required_thrust_n"] <= 0.135
+    assert "stage   4 expand" in res.stdout and "finish" in res.stdout and "best tour: K =" in res.stdout
+    bush_doc = json.loads(summary.read_text())
+    assert bush_doc["format"] == "kust.bush/1" and bush_doc["best"][0]["K"] == doc["totals"]["K"]
+    assert [s["stage"] for s in bush_doc["stages"] if s["kind"] != "finish"] == [1, 2, 3, 4]
+    ev = subprocess.run([sys.executable, "-m", "kust", "tour", "evaluate", str(out)], capture_output=True, text=True, timeout=120)
+    assert ev.returncode == 0 and "every GTOC4 rule checked here passes" in ev.stdout
     bad = subprocess.run([sys.executable, "-m", "kust", "tour", "grow", "--launch", "59000-59040"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--launch: expected MJD0:MJD1" in bad.stderr
+    prof.write_text("[coordinator.prune]\nkep = 3\n")
+    bad = subprocess.run([sys.executable, "-m", "kust", "tour", "grow", "--profile", str(prof)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and f"{prof}: [coordinator.prune] unknown key 'kep'" in bad.stderr
