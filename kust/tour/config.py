@@ -123,7 +123,7 @@ class ExpandConfig(_Config):
     max_leg_dv_kms: float = _spec("float", 3.0, min=0.0, closed=False)
     n_optimize: int = _spec("int", 12, min=1)
     max_children: int = _spec("int", 6, min=1)
-    window: int = _spec("int", 2, min=0, max=4)
+    window: int = _spec("int", 3, min=0, max=4)
     step_days: float = _spec("float", 8.0, min=0.0, closed=False)
     min_step_days: float = _spec("float", 0.25, min=0.0, closed=False)
     max_shift_days: float = _spec("float", 40.0, min=0.0)
@@ -180,18 +180,22 @@ class FinishConfig(_Config):
     ending at the branch's last body, and adding one more body reached on a long final leg — the
     asteroids within ``radius_au`` of the coasted arrival arc over ``horizon_days``, times of flight
     ``tof_min_days``..``tof_max_days`` every ``tof_step_days`` with up to ``max_revs`` revolutions; then
-    the last ``window`` epochs optimised for the total impulse with the rendezvous. ``keep_tours``: how
+    the last ``window`` epochs optimised for the total impulse with the rendezvous (first step
+    ``step_days``, epochs moving at most ``max_shift_days``: the final leg may need to grow to carry the
+    rendezvous impulse). ``keep_tours``: how
     many distinct complete tours are kept (most asteroids, then highest final mass)."""
 
     late_days: float = _spec("float", 700.0, min=0.0)
     horizon_days: float = _spec("float", 400.0, min=1.0)
-    radius_au: float = _spec("float", 0.15, min=0.0, closed=False)
+    radius_au: float = _spec("float", 0.1, min=0.0, closed=False)
     tof_min_days: float = _spec("float", 30.0, min=1.0)
     tof_max_days: float = _spec("float", 600.0, min=1.0)
-    tof_step_days: float = _spec("float", 30.0, min=1.0)
+    tof_step_days: float = _spec("float", 40.0, min=1.0)
     max_revs: int = _spec("int", 2, min=0, max=5)
-    n_targets: int = _spec("int", 6, min=0)
+    n_targets: int = _spec("int", 4, min=0)
     window: int = _spec("int", 3, min=1, max=4)
+    step_days: float = _spec("float", 16.0, min=0.0, closed=False)
+    max_shift_days: float = _spec("float", 120.0, min=0.0)
     keep_tours: int = _spec("int", 10, min=1)
 
     def validate(self):

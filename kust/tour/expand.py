@@ -161,14 +161,10 @@ def evaluate_windows(win: Windows, rows, y, ecfg: ExpandConfig, cap: CapacityCon
     r, vb = table.state_at(seg[:, 1:].ravel(), y.ravel())
     r = r.reshape(M, W, 3)
     r_from = np.concatenate([win.r_s[rows][:, None, :], r[:, :-1]], axis=1)
-    cols = win.cols[rows]
-    max_revs = int((cols.max() + 1) // 2) if cols.size else 0
-    lam = izzo2015(r_from.reshape(-1, 3), r.reshape(-1, 3), np.where(tof > 0, tof, 1.0).ravel() * C.DAY, C.MU_SUN,
-                   max_revs=max_revs, parallel=False if M * W < 4000 else None)
-    pick = cols.ravel()
-    k = np.arange(M * W)
-    v1 = lam.v1[k, pick].reshape(M, W, 3)
-    v2 = lam.v2[k, pick].reshape(M, W, 3)
+    pick = win.cols[rows].ravel()
+    v1, v2 = _arcs(r_from.reshape(-1, 3), r.reshape(-1, 3), np.where(tof > 0, tof, 1.0).ravel(), pick)
+    v1 = v1.reshape(M, W, 3)
+    v2 = v2.reshape(M, W, 3)
     d0 = np.linalg.norm(v1[:, 0] - win.v_in[rows], axis=1)
     if win.launch:
         d0 = np.maximum(0.0, d0 - C.GTOC4_VINF_MAX_KMS)
@@ -186,6 +182,23 @@ def evaluate_windows(win: Windows, rows, y, ecfg: ExpandConfig, cap: CapacityCon
     cost = dv + ecfg.capacity_penalty * excess
     cost = np.where(valid & np.isfinite(cost), cost, np.inf)
     return WindowEval(cost, dv, excess, imp, v1, v2)
+
+
+def _arcs(r1, r2, tof_days, cols):
+    """Lambert arcs (v1, v2) (n, 3) in the given columns: zero-revolution problems in one call, the
+    multi-revolution ones (col > 0) in another, so only these pay for the extra columns."""
+    n = len(cols)
+    v1 = np.empty((n, 3))
+    v2 = np.empty((n, 3))
+    multi = cols > 0
+    for sel, revs in ((~multi, 0), (multi, int((cols.max() + 1) // 2) if n else 0)):
+        idx = np.flatnonzero(sel)
+        if len(idx) == 0:
+            continue
+        lam = izzo2015(r1[idx], r2[idx], tof_days[idx] * C.DAY, C.MU_SUN, max_revs=revs, parallel=False if len(idx) < 4000 else None)
+        v1[idx] = lam.v1[np.arange(len(idx)), cols[idx]]
+        v2[idx] = lam.v2[np.arange(len(idx)), cols[idx]]
+    return v1, v2
 
 
 def _directions(W):

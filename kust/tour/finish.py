@@ -19,7 +19,7 @@ mass, then bodies and epochs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -112,7 +112,7 @@ def _optimize_ending(branches, fcfg: FinishConfig, ecfg: ExpandConfig, cap: Capa
             gcols = np.zeros((len(group), W), dtype=np.int64)
             gcols[:, -1] = [cols[i] for i in rows]
         win = make_windows(group, W, cap, rendezvous=True, cols=gcols)
-        y, ev, _ = optimize_windows(win, ecfg, cap)
+        y, ev, _ = optimize_windows(win, replace(ecfg, step_days=fcfg.step_days, max_shift_days=fcfg.max_shift_days), cap)
         out += apply_windows(group, win, y, ev)
     return out
 

@@ -44,13 +44,14 @@ def format_summary(s) -> str:
             f"K {s.best_K}, best mass {s.best_mass_kg:.1f} kg, {s.n_launch_dates} launch dates  ({s.wall_s:.2f} s)")
 
 
-def bush_document(prof, cfg, res, wall_s: float) -> dict:
+def bush_document(prof, cfg, res, wall_s: float, workers: int = 1) -> dict:
     duty = cfg.capacity.duty
     return {
         "format": BUSH_FORMAT,
         "profile": prof.name,
         "config": cfg.as_dict(),
         "interrupted": res.interrupted,
+        "workers": workers,
         "wall_s": wall_s,
         "stages": [s.as_dict() for s in res.summaries],
         "best": [{"K": t.K, "final_mass_kg": t.final_mass_kg, "duration_days": t.branch.duration_days,
@@ -71,15 +72,16 @@ def grow_command(args, transfers=None, launch=None):
         if not quiet:
             print(format_summary(s), flush=True)
 
+    workers = args.workers or prof.workers
     if not quiet:
         print(f"kust tour grow: profile {prof.name} ({prof.path}), B = {cfg.prune.keep}, up to {cfg.prune.max_stages} stages, "
-              f"capacity check {'on' if cfg.capacity.enabled else 'off'}", flush=True)
-    res = grow(cfg, transfers, progress)
+              f"capacity check {'on' if cfg.capacity.enabled else 'off'}, {workers} worker process(es)", flush=True)
+    res = grow(cfg, transfers, progress, workers=workers)
     wall = time.perf_counter() - t0
     if res.interrupted and not quiet:
         print("interrupted: keeping the best complete tour found so far", flush=True)
     if args.bush:
-        Path(args.bush).write_text(json.dumps(bush_document(prof, cfg, res, wall), indent=1) + "\n")
+        Path(args.bush).write_text(json.dumps(bush_document(prof, cfg, res, wall, workers), indent=1) + "\n")
     if res.best is None:
         return res, None, None
     ev = evaluate_tour(res.best.to_tour(), max_revs=max(args.max_revs, cfg.finish.max_revs))

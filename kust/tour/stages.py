@@ -372,17 +372,51 @@ def summarise(stage: int, kind: str, kept, counts: dict, n_tasks: int, wall_s: f
                         best_k, float(best_m), launches, float(wall_s), int(counts.get("lambert", 0)), kept_digest(kept))
 
 
-def run_stage(kind_cls, tasks, cfg, stage, order=None, **merge_kw):
-    """Run every task of a stage in this process (in ``order``, a permutation, when given), check each
-    result against its task and merge. Raises RuntimeError listing the problems of a failing result."""
+def run_stage(kind_cls, tasks, cfg, stage, order=None, pool=None, **merge_kw):
+    """Run every task of a stage (in ``order``, a permutation, when given; on ``pool``, a
+    :class:`TaskPool`, when given), check each result against its task and merge. Raises RuntimeError
+    listing the problems of a failing result."""
+    todo = [tasks[i] for i in (order if order is not None else range(len(tasks)))]
+    outs = pool.map(kind_cls.run_task, todo) if pool is not None and len(todo) > 1 else [kind_cls.run_task(t) for t in todo]
     results = []
-    for i in (order if order is not None else range(len(tasks))):
-        r = kind_cls.run_task(tasks[i])
-        problems = kind_cls.check_result(tasks[i], r)
+    for t, r in zip(todo, outs):
+        problems = kind_cls.check_result(t, r)
         if problems:
-            raise RuntimeError(f"task {tasks[i].task_id}: " + "; ".join(problems[:5]))
+            raise RuntimeError(f"task {t.task_id}: " + "; ".join(problems[:5]))
         results.append(r)
     return kind_cls.merge(results, cfg, stage, **merge_kw)
+
+
+def _worker_init():
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the pool
+
+
+class TaskPool:
+    """``workers`` processes running stage tasks (spawned, one numba thread each). The tasks are pure,
+    so the results, merged in their total order, are those of one process."""
+
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+        import os
+
+        old = os.environ.get("NUMBA_NUM_THREADS")
+        os.environ["NUMBA_NUM_THREADS"] = "1"
+        try:
+            self._pool = mp.get_context("spawn").Pool(workers, initializer=_worker_init)
+        finally:
+            if old is None:
+                os.environ.pop("NUMBA_NUM_THREADS", None)
+            else:
+                os.environ["NUMBA_NUM_THREADS"] = old
+
+    def map(self, fn, tasks):
+        return self._pool.map(fn, tasks, chunksize=1)
+
+    def close(self, terminate=False):
+        (self._pool.terminate if terminate else self._pool.close)()
+        self._pool.join()
 
 
 # ------------------------------------------------------------------------------------------ one process
@@ -398,20 +432,22 @@ class GrowResult:
         return self.tours[0] if self.tours else None
 
 
-def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None = None) -> GrowResult:
+def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None = None, workers: int = 1) -> GrowResult:
     """Grow a bush in this process with the stage functions: stage one (screened here unless
     ``transfers`` are given), expansion stages up to ``max_stages`` more asteroids (default
     ``cfg.prune.max_stages``), the final stage on late branches after every stage and on the last kept
     set (it may add one more asteroid on a long final leg: at most max_stages + 2 in all). ``progress(summary)`` is called after each stage. Ctrl-C (KeyboardInterrupt) stops the growth
-    and returns what was found so far with ``interrupted`` set."""
+    and returns what was found so far with ``interrupted`` set. ``workers`` > 1 runs the tasks of
+    every stage on that many processes (:class:`TaskPool`): the same result, sooner."""
     n_stages = cfg.prune.max_stages if max_stages is None else int(max_stages)
     out = GrowResult([], [], [])
     report = progress or (lambda s: None)
+    pool = TaskPool(workers) if workers > 1 else None
     try:
         t0 = time.perf_counter()
         if transfers is None:
             tasks = Screen.make_tasks((), cfg)
-            kept, counts = run_stage(Screen, tasks, cfg, 1)
+            kept, counts = run_stage(Screen, tasks, cfg, 1, pool=pool)
         else:
             tasks = ()
             kept, counts = first_stage(transfers, cfg)
@@ -424,27 +460,33 @@ def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None 
                 break
             t0 = time.perf_counter()
             tasks = Expand.make_tasks(kept, cfg, stage)
-            children, counts = run_stage(Expand, tasks, cfg, stage)
+            children, counts = run_stage(Expand, tasks, cfg, stage, pool=pool)
             s = summarise(stage, EXPAND, children, counts, len(tasks), time.perf_counter() - t0)
             out.summaries.append(s)
             report(s)
             last = not children or stage == n_stages + 1
             finish_on = Finish.late(kept if not children else children, cfg, last)
             if finish_on:
-                _finish(out, finish_on, cfg, stage, True, report)
+                _finish(out, finish_on, cfg, stage, True, report, pool)
             if not children:
                 break
             kept = children
             out.kept = kept
     except KeyboardInterrupt:
         out.interrupted = True
+        if pool is not None:
+            pool.close(terminate=True)
+            pool = None
+    finally:
+        if pool is not None:
+            pool.close()
     return out
 
 
-def _finish(out: GrowResult, branches, cfg, stage, add_body, report):
+def _finish(out: GrowResult, branches, cfg, stage, add_body, report, pool=None):
     t0 = time.perf_counter()
     tasks = Finish.make_tasks(branches, cfg, stage, add_body)
-    tours, counts = run_stage(Finish, tasks, cfg, stage, previous=out.tours)
+    tours, counts = run_stage(Finish, tasks, cfg, stage, pool=pool, previous=out.tours)
     out.tours = tours
     s = summarise(stage, FINISH, tours, counts, len(tasks), time.perf_counter() - t0)
     out.summaries.append(s)
