@@ -56,7 +56,7 @@ def register(parser):
     gr.add_argument("--stages", type=int, help="most asteroids to add after the first (default: the profile's max_stages)")
     gr.add_argument("--keep", type=int, help="branches kept per stage, B (default: the profile's)")
     gr.add_argument("--children", type=int, help="children kept per branch (default: the profile's)")
-    gr.add_argument("--workers", type=int, help="processes running the stage tasks (default: the profile's [run] workers)")
+    gr.add_argument("--workers", type=int, help="processes running the stage tasks (default 1: this process, whose compiled kernels already use every core)")
     gr.add_argument("--no-capacity", action="store_true", help="turn the thrust capacity check off (impulsive rules only)")
     gr.add_argument("--out", metavar="TOUR.json", help="write the best tour, evaluated")
     gr.add_argument("--bush", metavar="bush.json", help="write the per-stage summary and the best tours")

@@ -27,12 +27,13 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .. import bodies as B
 from .. import constants as C
 from ..kepler import propagate_batch
-from ..lambert import izzo2015
+from ..elements import state_from_basis
+from ..lambert import _izzo_one, izzo2015
 from .bush import Branch
 from .capacity import C_KMS, chain_excess
 from .config import CapacityConfig, ExpandConfig
@@ -201,6 +202,95 @@ def _arcs(r1, r2, tof_days, cols):
     return v1, v2
 
 
+@njit(cache=True, parallel=True)
+def _window_kernel(el, bp, bq, m0, nday, epoch, mu, seg, t_s, r_s, v_in, rows, Y, cols, t_limit, rem0, m_s, launch, rendezvous,
+                   min_leg, vinf_free, thrust, duty, c_kms, penalty, cost):
+    """The objective of :func:`evaluate_windows` for trial epochs Y (M, W) of window rows ``rows``, in one
+    compiled loop (body states, Lambert arcs, impulses and the greedy capacity pass of
+    :func:`kust.tour.capacity.chain_excess`); inf where a leg is too short, the end too late or an arc
+    missing."""
+    M, W = Y.shape
+    ncol = 1
+    for c in range(cols.shape[0]):
+        for j in range(cols.shape[1]):
+            ncol = max(ncol, cols[c, j] + 1)
+    nrev_max = ncol // 2
+    ncol = 1 + 2 * nrev_max
+    mdot = thrust / (c_kms * 1000.0)
+    for i in prange(M):
+        v1 = np.empty((ncol, 3))
+        v2 = np.empty((ncol, 3))
+        st = np.empty(ncol, dtype=np.int64)
+        it = np.empty(ncol, dtype=np.int64)
+        r = np.empty(3)
+        vb = np.empty(3)
+        r_prev = np.empty(3)
+        v_arr = np.empty(3)
+        c = rows[i]
+        ok = Y[i, W - 1] <= t_limit[c]
+        t_prev = t_s[c]
+        for k in range(3):
+            r_prev[k] = r_s[c, k]
+            v_arr[k] = v_in[c, k]
+        rem = rem0[c]
+        spent = 0.0
+        ex = 0.0
+        total = 0.0
+        for j in range(W):
+            if not ok:
+                break
+            t = Y[i, j]
+            tof = t - t_prev
+            if tof < min_leg - 1e-9:
+                ok = False
+                break
+            b = seg[c, j + 1]
+            state_from_basis(el[b, 0], el[b, 1], bp[b], bq[b], m0[b] + nday[b] * (t - epoch[b]), mu, r, vb)
+            col = cols[c, j]
+            nr = (col + 1) // 2
+            m = 1 + 2 * nr
+            _izzo_one(r_prev, r, tof * 86400.0, mu, nr, True, v1[:m], v2[:m], st[:m], it[:m])
+            if st[col] != 0:
+                ok = False
+                break
+            d = math.sqrt((v1[col, 0] - v_arr[0]) ** 2 + (v1[col, 1] - v_arr[1]) ** 2 + (v1[col, 2] - v_arr[2]) ** 2)
+            if j == 0 and launch:
+                d = max(0.0, d - vinf_free)
+            total += d
+            spent += d
+            use = min(rem, d)
+            rest = d - use
+            mass = m_s[c] * math.exp(-spent / c_kms)
+            burnt = mdot * duty * tof * 86400.0
+            cap = c_kms * math.log(mass / (mass - burnt)) if burnt < mass else math.inf
+            rem = cap - rest
+            if rem < 0.0:
+                ex -= rem
+                rem = 0.0
+            for k in range(3):
+                v_arr[k] = v2[col, k]
+                r_prev[k] = r[k]
+            t_prev = t
+        if ok and rendezvous:
+            d = math.sqrt((vb[0] - v_arr[0]) ** 2 + (vb[1] - v_arr[1]) ** 2 + (vb[2] - v_arr[2]) ** 2)
+            total += d
+            ex += max(0.0, d - rem)
+        f = total + penalty * ex
+        cost[i] = f if ok and math.isfinite(f) else math.inf
+
+
+def window_costs(win: Windows, rows, y, ecfg: ExpandConfig, cap: CapacityConfig) -> np.ndarray:
+    """The objective of :func:`evaluate_windows` alone, by the compiled kernel (the search's inner loop)."""
+    t = B.gtoc4_with_earth()
+    cost = np.empty(len(rows))
+    thrust = cap.thrust_n if cap.enabled else 1e30
+    _window_kernel(t.elements, t._p, t._q, t.m0, t._n_rad_day, t.epoch_mjd, t.mu, win.seg, win.t_s, win.r_s, win.v_in,
+                   np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(y, dtype=np.float64), win.cols, win.t_limit,
+                   win.rem0, win.m_s, bool(win.launch), bool(win.rendezvous), float(ecfg.min_leg_days), C.GTOC4_VINF_MAX_KMS,
+                   float(thrust), float(cap.duty), C_KMS, float(ecfg.capacity_penalty if cap.enabled else 0.0), cost)
+    return cost
+
+
 def _directions(W):
     eye = np.eye(W)
     d = [eye, -eye]
@@ -234,9 +324,9 @@ def optimize_windows(win: Windows, ecfg: ExpandConfig, cap: CapacityConfig, step
         sweeps += 1
         trial = y[A][:, None, :] + h[A][:, None, None] * D[None, :, :]
         inside = np.all((trial >= lo[A][:, None, :] - _TOL) & (trial <= hi[A][:, None, :] + _TOL), axis=2)
-        ev = evaluate_windows(win, np.repeat(A, nd), trial.reshape(-1, W), ecfg, cap)
+        costs = window_costs(win, np.repeat(A, nd), trial.reshape(-1, W), ecfg, cap)
         n_eval += len(A) * nd
-        cost = np.where(inside.ravel(), ev.cost, np.inf).reshape(len(A), nd)
+        cost = np.where(inside.ravel(), costs, np.inf).reshape(len(A), nd)
         jb = np.argmin(cost, axis=1)
         fb = cost[np.arange(len(A)), jb]
         better = fb < f[A] - _TOL

@@ -72,7 +72,7 @@ def grow_command(args, transfers=None, launch=None):
         if not quiet:
             print(format_summary(s), flush=True)
 
-    workers = args.workers or prof.workers
+    workers = args.workers or 1
     if not quiet:
         print(f"kust tour grow: profile {prof.name} ({prof.path}), B = {cfg.prune.keep}, up to {cfg.prune.max_stages} stages, "
               f"capacity check {'on' if cfg.capacity.enabled else 'off'}, {workers} worker process(es)", flush=True)
