@@ -142,7 +142,7 @@ class ExpandConfig(_Config):
 class CapacityConfig(_Config):
     """The thrust capacity check (``docs/bush.md``): every impulse must fit what an engine of
     ``thrust_n`` (exhaust velocity Isp g0 of GTOC4) delivers on the legs beside it when it thrusts
-    ``duty`` of the time; ``enabled`` false turns the check off (the seed's impulsive rules alone)."""
+    ``duty`` of the time; ``enabled`` false turns the check off (the impulsive rules of Grigoriev & Zapletin (2009) alone)."""
 
     enabled: bool = _spec("bool", True)
     thrust_n: float = _spec("float", 0.135, min=0.0, closed=False)

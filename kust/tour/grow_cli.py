@@ -90,7 +90,7 @@ def grow_command(args, transfers=None, launch=None):
     doc["bush"] = {"profile": prof.name, "wall_s": wall, "required_thrust_n": req, "duty": cfg.capacity.duty,
                    "interrupted": res.interrupted}
     if not quiet:
-        print(f"best tour: K = {res.best.K}, final mass {res.best.final_mass_kg:.3f} kg, every impulse fits "
+        print(f"best tour: K = {res.best.K}, final mass {res.best.final_mass_kg:.3f} kg; its impulses fit an engine of "
               f"{req:.4f} N at {cfg.capacity.duty:.0%} duty; {wall:.1f} s in all", file=sys.stdout, flush=True)
         if args.bush:
             print(f"  stage summary written to {args.bush}")

@@ -143,6 +143,24 @@ def test_cli_grow_writes_a_tour_that_evaluate_accepts(tmp_path):
     assert [s["stage"] for s in bush_doc["stages"] if s["kind"] != "finish"] == [1, 2, 3, 4]
     ev = subprocess.run([sys.executable, "-m", "kust", "tour", "evaluate", str(out)], capture_output=True, text=True, timeout=120)
     assert ev.returncode == 0 and "every GTOC4 rule checked here passes" in ev.stdout
+    # Ctrl-C as soon as a complete tour exists: the run stops and keeps it
+    import signal
+
+    prof.write_text(SMALL_PROFILE.replace("max_stages = 3", "max_stages = 40"))
+    out.unlink()
+    proc = subprocess.Popen([sys.executable, "-m", "kust", "tour", "grow", "--profile", str(prof), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if "best tour K" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    rest, err = proc.communicate(timeout=120)
+    text = "".join(lines) + rest
+    assert proc.returncode == 0, text + err
+    assert "interrupted: keeping the best complete tour found so far" in text
+    assert json.loads(out.read_text())["violations"] == []
     bad = subprocess.run([sys.executable, "-m", "kust", "tour", "grow", "--launch", "59000-59040"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--launch: expected MJD0:MJD1" in bad.stderr
     prof.write_text("[coordinator.prune]\nkep = 3\n")

@@ -137,3 +137,12 @@ def test_grow_gives_complete_tours_that_evaluate_clean(cfg):
     for k in ("n_parents", "n_children", "n_passing", "n_kept", "best_K", "best_mass_kg", "n_launch_dates", "wall_s", "digest"):
         assert k in s
     assert not math.isnan(s["best_mass_kg"])
+
+
+def test_an_interrupted_grow_keeps_the_tours_found_so_far(cfg):
+    def stop_after_first_tour(s):
+        if s.kind == "finish" and s.n_kept:
+            raise KeyboardInterrupt
+
+    res = ST.grow(cfg.replace(prune={"max_stages": 40}), progress=stop_after_first_tour)
+    assert res.interrupted and res.tours and res.summaries[-1].kind == "finish"
