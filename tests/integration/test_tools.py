@@ -205,7 +205,7 @@ def tamper_cases(run_data):
 
     def nudge_candidate(msg):
         data = json.loads(json.dumps(msg.data))
-        data["candidates"][0]["vinf_norm_kms"] += 1e-9
+        data["candidates"][0]["vinf_norm_kms"] += 1e-5  # the digest hashes values rounded to 6 decimals
         return dataclasses.replace(msg, data=data)
 
     return {
