@@ -1,5 +1,10 @@
 """The bush ("куст"): impulsive GTOC4 tours grown one asteroid per stage, and pruned (seed steps 2-5).
 
+This module holds the :class:`Branch` type and the scalar reference implementation of one stage
+(SLSQP per child, no thrust check). ``kust tour grow`` runs the batched, thrust-aware stages instead:
+:mod:`kust.tour.expand` (expansion and the window search), :mod:`kust.tour.prune`,
+:mod:`kust.tour.finish` and the stage protocol :mod:`kust.tour.stages` (``docs/bush.md``).
+
 A :class:`Branch` is an ordered set of asteroids with its epochs, launch v_inf, the impulses at the bodies
 passed so far and the velocity arriving at its last body. One stage:
 

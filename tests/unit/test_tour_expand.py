@@ -106,3 +106,29 @@ def test_partition_does_not_change_children(parents):
     b1, _ = X.expand_batch(parents[:4], ExpandConfig(), CapacityConfig())
     b2, _ = X.expand_batch(parents[4:10], ExpandConfig(), CapacityConfig())
     assert a == b1 + b2
+
+
+def test_the_compiled_objective_is_the_reference_one(parents):
+    """window_costs (the search's compiled kernel) against evaluate_windows (numpy), with the capacity
+    pass, a rendezvous and multi-revolution final legs."""
+    raw = ExpandConfig(window=0, max_children=50, max_leg_dv_kms=50.0)
+    kids = [c for lst in X.expand_batch(parents[:12], raw, OFF)[0] for c in lst]
+    rng = np.random.default_rng(7)
+    for cap in (CapacityConfig(), OFF):
+        for W, rv, revs in ((2, False, False), (3, False, False), (3, True, False), (2, True, True)):
+            cols = None
+            if revs:
+                cols = np.zeros((len(kids), W), dtype=np.int64)
+                cols[:, -1] = rng.integers(0, 3, len(kids))  # 0, or one revolution on either branch
+            win = X.make_windows(kids, W, cap, rendezvous=rv, cols=cols)
+            if revs:  # long final legs, so that one-revolution arcs exist
+                win.y0[:, -1] += 400.0
+                win.t_limit[:] = win.y0[:, -1] + 100.0
+            rows = np.arange(len(kids))
+            y = win.y0 + rng.normal(0.0, 3.0, win.y0.shape)
+            ref = X.evaluate_windows(win, rows, y, ExpandConfig(), cap).cost
+            got = X.window_costs(win, rows, y, ExpandConfig(), cap)
+            fin = np.isfinite(ref)
+            assert fin.sum() > len(kids) // 2
+            assert np.array_equal(np.isfinite(got), fin)
+            np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-12, atol=1e-12)
