@@ -13,11 +13,19 @@ Readiness is the child's liveliness token (``kust/<run>/alive/<role>/<node_id>``
 ``stop()`` lets the run end in order (workers, coordinator, then the recorder so it records everything),
 sends SIGTERM to whatever is still running, SIGKILL after ``grace_s``, and reports every child that died
 on its own with a non-zero status.
+
+Trust: the launcher believes only the coordinator. A RunFinished counts only when it decodes, belongs to
+this run and its header names the coordinator (with authentication on, zenoh's access control also
+refuses that key to every other identity); anything else on any key is counted in ``untrusted`` and
+never raises. ``max_restarts``: a local worker that dies while the run is on is started again (same id),
+at most this many times in all (``restarts`` lists them). ``auth``: per-run credentials and access
+control (nodes.access), handed to the children in the environment, never on a command line.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import os
 import signal
@@ -30,7 +38,39 @@ from dataclasses import dataclass, field
 import zenoh
 
 import messages as M
+from nodes import access
 from nodes.runtime import close_session, free_port, session_config
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM reached the launcher (raised in the main thread by ``install_signal_handlers``)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+_DIGEST_CHARS = set("0123456789abcdef")
+
+
+def validate_finished(msg) -> str:
+    """'' when a RunFinished's content is what a coordinator sends, else what is wrong (one line)."""
+    if msg.status not in ("ok", "failed", "stopped"):
+        return f"status: expected ok, failed or stopped, got {msg.status!r}"
+    for name, value in msg.outputs.items():
+        if not isinstance(value, str) or not value:
+            return f"outputs.{name}: expected a path, got {value!r}"
+    if msg.status != "ok":
+        return ""
+    s = msg.summary
+    digest = s.get("digest")
+    if not isinstance(digest, str) or len(digest) != 64 or not set(digest) <= _DIGEST_CHARS:
+        return f"summary.digest: expected 64 hex digits, got {digest!r}"
+    for name in ("n_tasks", "n_kept", "n_problems", "n_reissued", "n_failures", "n_duplicates", "n_valid"):
+        v = s.get(name, 0)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            return f"summary.{name}: expected an integer >= 0, got {v!r}"
+    return ""
 
 
 class SwarmError(RuntimeError):
@@ -47,6 +87,10 @@ class Child:
     reader: threading.Thread | None = None
     signalled: bool = False
     """True once the launcher itself sent a signal (so its death is not reported as a crash)."""
+    restarts: int = 0
+    """How many earlier incarnations of this node id died and were replaced."""
+    lost: list = field(default_factory=list)
+    """Exit statuses of earlier incarnations (replaced by a restart)."""
 
     @property
     def returncode(self):
@@ -65,7 +109,8 @@ class LocalSwarm:
 
     def __init__(self, run_id: str, *, workers=None, coordinator_options=None, worker_options=None,
                  recorder_out=None, recorder_options=None, log_stream=sys.stderr, env=None,
-                 python: str = sys.executable, grace_s: float = 10.0, ready_timeout_s: float = 120.0):
+                 python: str = sys.executable, grace_s: float = 10.0, ready_timeout_s: float = 120.0,
+                 max_restarts: int = 0, auth: bool = False):
         M.Header(run_id=run_id, seq=0, sender="launcher", send_time_ns=0)  # validates the run id
         self.run_id = run_id
         self.workers = dict(workers if workers is not None else {"screener": 2})
@@ -87,27 +132,73 @@ class LocalSwarm:
         self.alive_history: list = []  # (node_id, True/False) in arrival order
         self.counts: collections.Counter = collections.Counter()
         self.finished_payload: bytes | None = None
+        self._finished_msg = None
         self.last_status: dict[str, bytes] = {}
         self._taps: list = []
         self._log_lock = threading.Lock()
         self._decls: list = []
         self.stopped = False
         self._starting = False
+        self.untrusted: collections.Counter = collections.Counter()  # (key, why) -> count
+        self.max_restarts = int(max_restarts)
+        self.restarts: list[str] = []
+        self.auth = bool(auth)
+        self.credentials = None
+        self._critical = 0
+        self._deferred: list[int] = []
+        self.signals: list[int] = []
+
+    # ------------------------------------------------------------------ signals
+    def install_signal_handlers(self):
+        """SIGINT/SIGTERM raise ``Interrupted`` in the main thread, except while a child is being spawned
+        (deferred until it is registered, so no child escapes) and once ``stop()`` runs (then they are only
+        noted: a second Ctrl-C cannot break the shutdown). Returns the previous handlers."""
+
+        def handler(signum, _frame):
+            self.signals.append(signum)
+            if self.stopped:
+                if len(self.signals) >= 3:  # the user insists: no more grace for anyone
+                    self.kill_all()
+                return
+            if self._critical:
+                self._deferred.append(signum)
+                return
+            raise Interrupted(signum)
+
+        return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    @contextlib.contextmanager
+    def _no_interrupt(self):
+        self._critical += 1
+        try:
+            yield
+        finally:
+            self._critical -= 1
+            if not self._critical and self._deferred and not self.stopped:
+                raise Interrupted(self._deferred.pop(0))
 
     # ------------------------------------------------------------------ children
-    def _spawn(self, role: str, node_id: str, args: list, options: dict, extra_env=None) -> Child:
-        argv = [self.python, "-m", "kust", "node", role, "--run", self.run_id, "--id", node_id,
-                "--no-multicast-scouting", *args]
-        for k, v in options.items():
-            argv += ["--set", f"{k}={json.dumps(v)}"]
+    def _spawn(self, role: str, node_id: str, args: list, options: dict, extra_env=None, argv=None) -> Child:
+        if argv is None:
+            argv = [self.python, "-m", "kust", "node", role, "--run", self.run_id, "--id", node_id,
+                    "--no-multicast-scouting", *args]
+            for k, v in options.items():
+                argv += ["--set", f"{k}={json.dumps(v)}"]
         env = {**os.environ, **self.env, **(extra_env or {})}
+        env.pop(access.ENV_VAR, None)
+        if self.credentials is not None:
+            env[access.ENV_VAR] = access.env_value(self.credentials, node_id)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                env=env, start_new_session=True, text=True, bufsize=1)
-        child = Child(role, node_id, argv, proc)
-        child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True, name=f"log-{node_id}")
-        child.reader.start()
-        self.children[node_id] = child
+        with self._no_interrupt():
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    env=env, start_new_session=True, text=True, bufsize=1)
+            child = Child(role, node_id, argv, proc)
+            prev = self.children.get(node_id)
+            if prev is not None:
+                child.restarts = prev.restarts + 1
+            self.children[node_id] = child
+            child.reader = threading.Thread(target=self._pump, args=(child,), daemon=True, name=f"log-{node_id}")
+            child.reader.start()
         return child
 
     def _pump(self, child: Child) -> None:
@@ -144,18 +235,41 @@ class LocalSwarm:
             self.alive_history.append((node_id, up))
             self._cv.notify_all()
 
+    def _trusted_finished(self, key: str, payload: bytes):
+        """The RunFinished in ``payload`` if it is one from this run's coordinator, else None (counted)."""
+        try:
+            msg = M.decode(payload, M.RunFinished)
+            M.check_key(key, msg)
+        except M.MessageError as exc:
+            self.untrusted[(key, str(exc)[:120])] += 1
+            return None
+        if msg.header.sender != self.coordinator_id:
+            self.untrusted[(key, f"RunFinished from {msg.header.sender!r}, not the coordinator")] += 1
+            return None
+        problem = validate_finished(msg)
+        if problem:
+            self.untrusted[(key, f"RunFinished: {problem}")] += 1
+            return None
+        return msg
+
     def _on_sample(self, sample) -> None:
-        key = str(sample.key_expr)
-        topic = key.split("/", 3)[2] if key.count("/") >= 2 else key
-        with self._cv:
-            self.counts[topic] += 1
-            if topic == "finished":
-                self.finished_payload = sample.payload.to_bytes()
-            elif topic == "status":
-                self.last_status[key.rsplit("/", 1)[-1]] = sample.payload.to_bytes()
-            self._cv.notify_all()
-        for tap in self._taps:
-            tap(key, sample)
+        try:
+            key = str(sample.key_expr)
+            topic = key.split("/", 3)[2] if key.count("/") >= 2 else key
+            payload = sample.payload.to_bytes()
+            fin = self._trusted_finished(key, payload) if topic == "finished" and self.finished_payload is None else None
+            with self._cv:
+                self.counts[topic] += 1
+                if fin is not None:
+                    self.finished_payload = payload
+                    self._finished_msg = fin
+                elif topic == "status" and key.rsplit("/", 1)[-1] == self.coordinator_id:
+                    self.last_status[self.coordinator_id] = payload
+                self._cv.notify_all()
+            for tap in self._taps:
+                tap(key, sample)
+        except Exception as exc:  # nothing that arrives may break the observer
+            self.untrusted[("?", f"{type(exc).__name__}: {exc}"[:120])] += 1
 
     def add_tap(self, fn) -> None:
         """Call ``fn(key, sample)`` for every message of the run (keep it light: it runs on zenoh's thread)."""
@@ -193,7 +307,10 @@ class LocalSwarm:
         while time.monotonic() < deadline:
             self._check_children()
             try:
-                self.session = zenoh.open(session_config("client", connect=[self.endpoint]))
+                conf = session_config("client", connect=[self.endpoint])
+                if self.credentials is not None:
+                    access.apply_client_auth(conf, self.credentials.user("launcher"))
+                self.session = zenoh.open(conf)
                 return
             except zenoh.ZError as exc:  # the coordinator is not listening yet
                 last = exc
@@ -220,8 +337,20 @@ class LocalSwarm:
         finally:
             self._starting = False
 
+    def planned_nodes(self) -> dict:
+        """node id -> role of every node this swarm starts (the identities of its credentials)."""
+        nodes = {self.coordinator_id: "coordinator", "launcher": "launcher"}
+        if self.recorder_out is not None:
+            nodes[self.recorder_id] = "recorder"
+        for role, n in self.workers.items():
+            for k in range(int(n)):
+                nodes[f"{role}-{k + 1}"] = role
+        return nodes
+
     def _start(self) -> "LocalSwarm":
         zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
+        if self.auth and self.credentials is None:
+            self.credentials = access.make_credentials(self.run_id, self.planned_nodes())
         for attempt in range(3):
             self.endpoint = f"tcp/127.0.0.1:{free_port()}"
             co = self._spawn("coordinator", self.coordinator_id, ["--mode", "router", "--listen", self.endpoint],
@@ -251,10 +380,9 @@ class LocalSwarm:
         return self
 
     def finished(self):
-        """The run's RunFinished message once seen (decoded), else None."""
+        """The run's RunFinished message once seen from the coordinator (decoded, checked), else None."""
         with self._cv:
-            payload = self.finished_payload
-        return None if payload is None else M.decode(payload, M.RunFinished)
+            return self._finished_msg if self.finished_payload is not None else None
 
     def wait_finished(self, timeout: float):
         """Wait (bounded) for RunFinished; returns it, or None on timeout. Raises SwarmError if the
@@ -269,6 +397,31 @@ class LocalSwarm:
         if not self.wait_for(done, timeout, "RunFinished"):
             return None
         return self.finished()
+
+    def restart_dead_workers(self) -> list[str]:
+        """Start again every local worker that died on its own (non-zero status, not signalled by the
+        launcher) while the run is on, within ``max_restarts`` in all. Returns what was done, one line each."""
+        done = []
+        if self.stopped or self.finished_payload is not None:
+            return done
+        for node_id in self.worker_ids():
+            c = self.children[node_id]
+            rc = c.returncode
+            if rc is None or rc == 0 or c.signalled or len(self.restarts) >= self.max_restarts:
+                continue
+            lost = [*c.lost, rc]
+            new = self._spawn(c.role, node_id, [], {}, {"NUMBA_NUM_THREADS": "1"}, argv=c.argv)
+            new.lost = lost
+            line = f"{node_id} ({c.role}) exited with status {rc}; restarted ({len(self.restarts) + 1} of at most {self.max_restarts})"
+            self.restarts.append(line)
+            done.append(line)
+        return done
+
+    def kill_all(self) -> None:
+        """SIGKILL every child's process group that may still be running (the last resort; idempotent)."""
+        for c in list(self.children.values()):
+            if c.proc.poll() is None:
+                self.kill(c.node_id, signal.SIGKILL)
 
     def kill(self, node_id: str, sig=signal.SIGKILL) -> None:
         """Send ``sig`` (default SIGKILL) to a child's process group."""
@@ -298,27 +451,54 @@ class LocalSwarm:
                 self.kill(c.node_id, signal.SIGKILL)
                 c.proc.wait()
 
-    def stop(self, wait_s: float = 15.0) -> list[str]:
+    def stop(self, wait_s: float = 15.0, grace_s: float | None = None) -> list[str]:
         """Let the run end in order (workers and coordinator leave by themselves after RunFinished),
-        SIGTERM/SIGKILL what is left; the recorder goes last. Returns the problems found: children that
-        exited non-zero without being signalled by the launcher."""
+        SIGTERM/SIGKILL what is left (after ``grace_s``, default the swarm's); the recorder goes last so
+        that it finishes its file. Returns the problems found: children that exited non-zero without
+        being signalled by the launcher. Signals that arrive meanwhile do not interrupt it."""
         if self.stopped:
             return self.problems()
         self.stopped = True
-        workers = self.worker_ids()
-        finished = self.finished_payload is not None
-        if finished:
-            for i in [*workers, self.coordinator_id]:
-                self.wait_exit(i, wait_s)
-        self._terminate(workers)
-        self._terminate([self.coordinator_id])
-        if self.recorder_id in self.children:
-            self._terminate([self.recorder_id])
-        close_session(self.session, self._decls)
-        for c in self.children.values():
-            if c.reader is not None:
-                c.reader.join(timeout=5)
+        if grace_s is not None:
+            self.grace_s = grace_s
+        try:
+            workers = self.worker_ids()
+            finished = self.finished_payload is not None
+            if finished:
+                deadline = time.monotonic() + wait_s
+                for i in [*workers, self.coordinator_id]:
+                    if i in self.children:
+                        self.wait_exit(i, max(0.0, deadline - time.monotonic()))
+            self._terminate(workers)
+            if self.coordinator_id in self.children:
+                self._terminate([self.coordinator_id])
+            if self.recorder_id in self.children:
+                self._terminate([self.recorder_id])
+        finally:
+            self.kill_all()
+            try:
+                close_session(self.session, self._decls)
+            except Exception:
+                pass
+            self.session = None
+            self._decls = []
+            for c in self.children.values():
+                if c.reader is not None:
+                    c.reader.join(timeout=2)
         return self.problems()
+
+    def losses(self) -> list[str]:
+        """Workers and the recorder that died on their own (the run may still be complete without them)."""
+        out = []
+        for c in self.children.values():
+            if c.role == "coordinator":
+                continue
+            for rc in c.lost:
+                out.append(f"{c.node_id} ({c.role}) exited with status {rc} (restarted)")
+            rc = c.returncode
+            if rc not in (None, 0) and not c.signalled:
+                out.append(f"{c.node_id} ({c.role}) exited with status {rc}")
+        return out
 
     def problems(self) -> list[str]:
         out = []
@@ -334,7 +514,7 @@ class LocalSwarm:
         try:
             return self.start()
         except BaseException:
-            self.stop(wait_s=0)
+            self.stop(wait_s=0, grace_s=min(self.grace_s, 3.0))
             raise
 
     def __exit__(self, *exc):

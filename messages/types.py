@@ -228,6 +228,8 @@ class Rejected(Message):
     error: str = spec(doc="why (the MessageError text)")
     payload_size: int = spec(ge=0, doc="size of the payload, bytes")
     payload_head: bytes = spec(b"", max_length=256, doc="first 256 bytes of the payload")
+    count: int = spec(1, ge=1, doc="payloads this message stands for (the same sender and key within one summary interval)")
+    sender: str = spec("", doc="the sender the payload claimed in its header ('' when unreadable)")
 
 
 @register

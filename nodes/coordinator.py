@@ -13,7 +13,10 @@ Options (the ``[coordinator]`` table of a profile, or ``--set key=value``):
 - ``lease_s`` (default 60), ``max_failures`` (default 3), ``max_reissues`` (default 5),
   ``retry_after_s`` (the none_yet back-off told to workers, default 0.2);
 - ``linger_s`` (default 5): after RunFinished keep answering ``run_over`` until every worker token
-  is gone or this many seconds passed.
+  is gone or this many seconds passed;
+- ``stall_s`` (default 120): fail the run when tasks remain and no live worker was seen for this long;
+  ``max_held`` (default 2: a task and a prefetched one) tasks at once per worker; ``max_strikes``
+  (default 5) lost tasks after which a worker gets no more work (nodes.workqueue).
 
 The node only moves data: the queue is nodes.workqueue.WorkQueue (pure), the tasks, the checks, the merge
 and the digest come from kust.tour.screening (stage one) or kust.indirect.stage (shooting).
@@ -64,7 +67,9 @@ class Coordinator:
             lease_s=_float_opt(opts, "lease_s", 60.0),
             max_failures=int(opts.get("max_failures", 3)),
             max_reissues=int(opts.get("max_reissues", 5)),
+            require_live=True, max_held=int(opts.get("max_held", 2)), max_strikes=int(opts.get("max_strikes", 5)),
         )
+        self.stall_s = _float_opt(opts, "stall_s", 120.0)
         self.shoot = opts.get("shoot")
         if self.shoot is not None:
             if not isinstance(self.shoot, dict):
@@ -256,6 +261,8 @@ class Coordinator:
             return
         if alive:
             group.add(node_id)
+            if group is self.workers:
+                self.queue.worker_alive(node_id, time.monotonic())
             self.log.info("%s %s is alive", role, node_id)
         else:
             group.discard(node_id)
@@ -371,6 +378,10 @@ def run(cfg: NodeConfig, stop: threading.Event) -> int:
                 co.expire()
                 if co.queue.finished:
                     co.finish()
+                elif co.queue.stalled(now, co.stall_s):
+                    why = f"stalled: {co.queue.n_pending + co.queue.n_assigned} task(s) left and no live worker for {co.stall_s:g} s"
+                    co.log.error("%s", why)
+                    co._finished("failed", {"error": why, **co.queue.summary()}, {})
             if co.phase == "finished" and (not co.workers or now - co.finished_at > co.linger_s):
                 break
             nxt = co.queue.next_expiry() if co.phase == "running" else None

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import zenoh
 
+from . import options as options_mod
+
 
 @dataclass(frozen=True)
 class NodeConfig:
@@ -38,11 +40,50 @@ class NodeConfig:
     listen: tuple = ()
     multicast_scouting: bool = False
     log_level: str = "info"
+    auth_file: str = ""
+    """A kust.auth/1 credentials file (nodes.access); without it, ``$KUST_AUTH`` if set; else no auth."""
+    zenoh: dict = field(default_factory=dict)
+    """Extra zenoh settings (the ``[zenoh]`` table): config path -> value, e.g. ``"transport/link/tls"``."""
     options: dict = field(default_factory=dict)
     """Role-specific settings (the TOML table named like the role, plus ``--set key=value`` overrides)."""
 
     def as_dict(self) -> dict:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+        out = {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+        out["zenoh"] = _redact(out["zenoh"])
+        return out
+
+
+def _redact(value):
+    """A copy with every password-like value replaced (what goes into a recording)."""
+    if isinstance(value, dict):
+        return {k: ("<redacted>" if any(w in str(k).lower() for w in ("password", "private_key", "secret")) else _redact(v))
+                for k, v in value.items()}
+    if isinstance(value, list):
+        return [_redact(v) for v in value]
+    return value
+
+
+_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+_TLS_PROTOCOLS = ("tls", "quic")
+
+
+def check_endpoint(what: str, text) -> str:
+    """An endpoint ``proto/host:port`` (zenoh's locator syntax, optional ``?``/``#`` suffixes); raises
+    ValueError with one line otherwise."""
+    if not isinstance(text, str) or "/" not in text:
+        raise ValueError(f"{what}: expected an endpoint like tcp/127.0.0.1:7447, got {text!r}")
+    proto, _, rest = text.partition("/")
+    if proto not in _PROTOCOLS:
+        raise ValueError(f"{what}: expected a protocol among {', '.join(_PROTOCOLS)}, got {text!r}")
+    if proto == "unixsock-stream":
+        return proto
+    addr = rest.split("#", 1)[0].split("?", 1)[0]
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535 or any(c in host for c in " /"):
+        raise ValueError(f"{what}: expected HOST:PORT after {proto}/ (a port 0..65535), got {text!r}")
+    if host.startswith("[") != host.endswith("]"):
+        raise ValueError(f"{what}: expected [IPv6]:PORT, got {text!r}")
+    return proto
 
 
 _VALID_MODES = ("peer", "client", "router")
@@ -59,34 +100,59 @@ def add_node_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting (the default; kept for zenoh compatibility)")
     parser.add_argument("--multicast-scouting", action="store_true", help="enable multicast scouting")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
+    parser.add_argument("--auth", dest="auth_file", metavar="FILE", help="credentials file (kust.auth/1, mode 0600; python -m nodes.access writes them); default $KUST_AUTH")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="role option override (VALUE parsed as JSON when it can be)")
 
 
 def _parse_value(text: str):
     try:
-        return json.loads(text)
+        value = json.loads(text)
     except json.JSONDecodeError:
         return text
+    except RecursionError:
+        raise ValueError(f"--set: expected a value nested at most 32 deep, got {text[:40]!r}...") from None
+    if options_mod.nesting_depth(value) > 32:
+        raise ValueError(f"--set: expected a value nested at most 32 deep, got {text[:40]!r}...")
+    return value
+
+
+def read_toml(path: str) -> dict:
+    """A TOML file, or ValueError with one line (unreadable, not TOML, nested too deep)."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: expected tables and values nested at most 32 deep") from None
+    if options_mod.nesting_depth(data) > 32:
+        raise ValueError(f"{path}: expected tables and values nested at most 32 deep")
+    return data
 
 
 def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:
     """TOML (``--config``) first, then CLI overrides. Raises ValueError naming the bad field."""
     data: dict = {}
+    where = "--set"
     if getattr(args, "config", None):
         path = args.config
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path)
+        where = f"{path}: [{role}] (or --set)"
+        for table in ("node", "zenoh", role):
+            if table in data and not isinstance(data[table], dict):
+                raise ValueError(f"{path}: [{table}]: expected a table, got {data[table]!r}")
     node = dict(data.get("node", {}))
+    if "zenoh" in data:
+        node["zenoh"] = dict(data["zenoh"])
     options = dict(data.get(role, {}))
     for item in getattr(args, "set", []) or []:
         if "=" not in item:
             raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         options[k.strip()] = _parse_value(v)
-    for key in ("run_id", "node_id", "mode", "log_level"):
+    for key in ("run_id", "node_id", "mode", "log_level", "auth_file"):
         if getattr(args, key, None):
             node[key] = getattr(args, key)
     if getattr(args, "connect", None):
@@ -111,7 +177,18 @@ def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:
     for key in ("connect", "listen"):
         if key in node:
             value = [node[key]] if isinstance(node[key], str) else node[key]  # `listen = "tcp/..."` is one endpoint
-            node[key] = tuple(str(e) for e in value)
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f"{key}: expected an endpoint or a list of endpoints, got {value!r}")
+            node[key] = tuple(value)
+            for e in value:
+                check_endpoint(f"--{key}", e)
+    zconf = node.get("zenoh", {})
+    tls_set = any(str(k).strip("/").startswith("transport/link/tls") for k in zconf)
+    for e in node.get("listen", ()):
+        if check_endpoint("--listen", e) in _TLS_PROTOCOLS and not tls_set:
+            raise ValueError(f"--listen {e}: expected TLS keys for a {e.split('/')[0]} endpoint ([zenoh] \"transport/link/tls\" "
+                             "with listen_certificate and listen_private_key; docs/security.md), got none")
+    options_mod.check_options(role, options, where)
     return NodeConfig(role=role, options=options, **node)
 
 
@@ -158,9 +235,42 @@ def close_session(session, declarations=()) -> list:
     return errors
 
 
+def load_auth(cfg: NodeConfig) -> dict | None:
+    """The node's credentials: ``cfg.auth_file``, else ``$KUST_AUTH`` (removed from this process's
+    environment once read, so that nothing this node starts inherits it), else None. Raises ValueError
+    when they are for another run."""
+    from . import access
+
+    doc = access.auth_from_file(cfg.auth_file) if cfg.auth_file else access.auth_from_env()
+    os.environ.pop(access.ENV_VAR, None)
+    if doc is None:
+        return None
+    if doc["run_id"] != cfg.run_id:
+        raise ValueError(f"credentials: expected run {cfg.run_id!r}, got credentials for run {doc['run_id']!r}")
+    return doc
+
+
 def open_session(cfg: NodeConfig) -> zenoh.Session:
+    """The node's zenoh session: the config of ``zenoh_config``, the ``[zenoh]`` settings, and the node's
+    credentials (a coordinator with every identity becomes the authenticating, access-controlling router)."""
+    from . import access
+
     zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
-    return zenoh.open(zenoh_config(cfg))
+    conf = zenoh_config(cfg)
+    for path, value in cfg.zenoh.items():
+        conf.insert_json5(str(path).strip("/"), json.dumps(value))
+    doc = load_auth(cfg)
+    router = None
+    if doc is not None and doc.get("identities") is not None:
+        router = access.RouterAuth(doc)
+        router.apply(conf)
+    elif doc is not None:
+        access.apply_client_auth(conf, doc)
+    try:
+        return zenoh.open(conf)
+    finally:
+        if router is not None:
+            router.cleanup()
 
 
 def with_overrides(cfg: NodeConfig, **changes) -> NodeConfig:
@@ -253,6 +363,63 @@ def wait_until(predicate, timeout: float, stop: threading.Event | None = None, p
         time.sleep(poll_s)
 
 
+def claimed_sender(payload: bytes) -> str:
+    """The ``header.sender`` a payload claims, if it can be seen cheaply ('' otherwise): rejections are
+    counted per claimed sender and key (the claim is not trusted; it only groups)."""
+    i = payload.find(b"\xa6sender", 0, 200)
+    if i < 0:
+        return ""
+    j = i + 7
+    if j < len(payload) and 0xA0 <= payload[j] <= 0xBF:
+        n = payload[j] - 0xA0
+        try:
+            return payload[j + 1:j + 1 + n].decode("utf-8")
+        except UnicodeDecodeError:
+            return ""
+    return ""
+
+
+class RejectionSummary:
+    """Rejections counted per (claimed sender, key). Pure: time is passed in.
+
+    ``add`` returns True for the first rejection of a pair (report it now); later ones are summed, and
+    ``due(now)`` returns, once per ``interval_s`` and pair, ``(sender, key, count, last error, last size,
+    last head, span_s)`` for the ones summed since the last report."""
+
+    MAX_PAIRS = 4096
+    """Pairs remembered; beyond that, rejections are summed under ('*', '*') (a flood of new ids)."""
+
+    def __init__(self, interval_s: float = 2.0):
+        if not interval_s > 0:
+            raise ValueError(f"interval_s: expected a positive number, got {interval_s!r}")
+        self.interval_s = float(interval_s)
+        self._pairs: dict = {}  # (sender, key) -> [pending, window_start, error, size, head]
+        self.total = 0
+
+    def add(self, sender: str, key: str, error: str, size: int, head: bytes, now: float) -> bool:
+        self.total += 1
+        pair = (sender, key)
+        e = self._pairs.get(pair)
+        if e is None:
+            if len(self._pairs) >= self.MAX_PAIRS:
+                pair = ("*", "*")
+                e = self._pairs.get(pair)
+            if e is None:
+                self._pairs[pair] = [0, now, error, size, head]
+                return True
+        e[0] += 1
+        e[2], e[3], e[4] = error, size, head
+        return False
+
+    def due(self, now: float, force: bool = False) -> list:
+        out = []
+        for (sender, key), e in self._pairs.items():
+            if e[0] and (force or now - e[1] >= self.interval_s):
+                out.append((sender, key, e[0], e[2], e[3], e[4], now - e[1]))
+                e[0], e[1] = 0, now
+        return out
+
+
 QUERY_SEQ_BASE = 2**40
 """First sequence number of a node's query traffic (WorkRequest payloads, WorkReply replies)."""
 
@@ -280,6 +447,8 @@ class Node:
         self.current_task = ""
         self.tasks_done = 0
         self.n_rejected = 0
+        self.rejections = RejectionSummary(float(cfg.options.get("log_rejections_s", 2.0)))
+        self._rlock = threading.Lock()
         self._pubs: dict = {}
         self._matched: set = set()
         self._plock = threading.Lock()
@@ -373,12 +542,33 @@ class Node:
             return None
 
     def reject(self, key: str, payload: bytes, error: str) -> None:
-        """Log a rejected payload and publish it as a Rejected message (never raises)."""
+        """Count a rejected payload (never raises). The first one per claimed sender and key is logged and
+        published as a Rejected message at once; the others in the same interval (option
+        ``log_rejections_s``, default 2 s) are summed into one log line and one Rejected (``count``) when
+        the interval ends: a flood costs counting, not a message per payload."""
         self.n_rejected += 1
-        self.log.warning("rejected %d bytes on %s: %s", len(payload), key, error)
+        sender = claimed_sender(payload)
+        with self._rlock:
+            first = self.rejections.add(sender, key, error, len(payload), bytes(payload[:256]), time.monotonic())
+        if first:
+            self._report_rejection(sender, key, 1, error, len(payload), bytes(payload[:256]), 0.0)
+
+    def flush_rejections(self, force: bool = False) -> None:
+        """Report the rejections summed since the last report of their sender and key (called from the
+        heartbeat thread and at close)."""
+        with self._rlock:
+            due = self.rejections.due(time.monotonic(), force)
+        for d in due:
+            self._report_rejection(*d)
+
+    def _report_rejection(self, sender, key, count, error, size, head, span_s) -> None:
+        if count == 1 and not span_s:
+            self.log.warning("rejected %d bytes on %s (sender %s): %s", size, key, sender or "?", error)
+        else:
+            self.log.warning("rejected %d more payloads on %s (sender %s) in %.1f s; the last: %s", count, key, sender or "?", span_s, error)
         try:
-            self.send(self.M.Rejected, node_id=self.cfg.node_id, key=key, error=error[:2000],
-                      payload_size=len(payload), payload_head=bytes(payload[:256]))
+            self.send(self.M.Rejected, node_id=self.cfg.node_id, key=key, error=error[:2000], payload_size=size,
+                      payload_head=head, count=count, sender=sender[:200])
         except Exception as exc:  # a Rejected that cannot be sent must not take the node down
             self.log.error("could not publish Rejected: %s", exc)
 
@@ -411,6 +601,7 @@ class Node:
         def loop():
             while not self._hb_stop.wait(interval):
                 self.heartbeat()
+                self.flush_rejections()
 
         self._hb_thread = threading.Thread(target=loop, name="heartbeat", daemon=True)
         self._hb_thread.start()
@@ -424,6 +615,8 @@ class Node:
         self._hb_stop.set()
         if self._hb_thread is not None:
             self._hb_thread.join(timeout=5)
+        self.flush_rejections(force=True)
+        if self._hb_thread is not None:
             self.state, self.current_task = "stopped", ""
             self.heartbeat()
         decls = ([self._token] if self._token is not None else []) + list(self._decls) + list(self._pubs.values())

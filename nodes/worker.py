@@ -19,6 +19,8 @@ round trip overlaps the computation instead of adding to it; it then holds at mo
 coordinator renews the leases of every task a heartbeating worker holds, and re-issues both if it dies).
 
 Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1),
+``coordinator_timeout_s`` (default 600: with no coordinator answering for this long, the worker gives
+up with exit status 3 and says so),
 ``prefetch`` (default true; a role with long tasks, the shooter, defaults to false so that a second
 task goes to another idle worker instead of waiting behind the first).
 """
@@ -41,6 +43,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
     query_timeout = float(opts.get("query_timeout_s", 2.0))
     max_backoff = float(opts.get("max_backoff_s", 1.0))
     prefetch = bool(opts.get("prefetch", prefetch_default))
+    give_up_s = float(opts.get("coordinator_timeout_s", 600.0))
     with Node(cfg, stop) as node:
         log = node.log
         node.subscribe(node.key(M.RunFinished), "finished")
@@ -56,6 +59,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
         failure_key = node.key(M.TaskFailure, worker_id=cfg.node_id)
         backoff = 0.05
         silent_since = None
+        last_answer = time.monotonic()
         rc = 0
         pending = None  # the reply handler of a query in flight
         t_first = None
@@ -75,6 +79,10 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
             reply = _first_reply(node, pending if pending is not None else ask(), work_key)
             pending = None
             if reply is None:
+                if time.monotonic() - last_answer > give_up_s:
+                    log.error("no coordinator answered on %s for %.0f s (coordinator_timeout_s): giving up", work_key, give_up_s)
+                    rc = 3
+                    break
                 if silent_since is None:
                     silent_since = time.monotonic()
                     log.info("no coordinator answers on %s yet", work_key)
@@ -85,6 +93,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
                 backoff = min(max_backoff, backoff * 2)
                 continue
             silent_since = None
+            last_answer = time.monotonic()
             backoff = 0.05
             if reply.status == "none_yet":
                 stop.wait(reply.retry_after_s)

@@ -20,6 +20,16 @@ Rules that make "nothing counted twice, nothing lost" hold:
   ``max_reissues`` times; it is retried after a failure at most ``max_failures - 1`` times.
 - ``finished`` is true when no task is pending or assigned; ``complete_ok`` when every task is done.
 
+Defences against a worker that takes work and never delivers (all optional, off by default here; the
+coordinator turns them on):
+
+- ``require_live``: work goes only to a worker whose liveliness token is known (``worker_alive``);
+- ``max_held``: a worker holds at most this many tasks at once;
+- a task's re-issue budget is charged at most once per worker: one worker losing the same task again
+  and again (a grabber, or a worker that crashes on it) cannot use up the budget meant for distinct
+  failures; each loss is a strike against the worker, and after ``max_strikes`` it gets no more work;
+- ``stalled(now, after_s)``: tasks remain and no worker that may get work has been live for ``after_s``.
+
 Time is passed in by the caller (seconds on any monotonic clock), so the machine is deterministic and
 testable without waiting.
 """
@@ -74,6 +84,8 @@ class _Entry:
     done_attempt: int = 0
     issued: set = field(default_factory=set)
     """(worker_id, attempt) of every assignment made: only those may complete the task."""
+    charged: set = field(default_factory=set)
+    """Workers whose loss of this task has been charged to its re-issue budget."""
 
 
 @dataclass(frozen=True)
@@ -95,7 +107,8 @@ class WorkQueue:
     expired before it is given up (>= 0).
     """
 
-    def __init__(self, specs=(), *, lease_s: float = 60.0, max_failures: int = 3, max_reissues: int = 5):
+    def __init__(self, specs=(), *, lease_s: float = 60.0, max_failures: int = 3, max_reissues: int = 5,
+                 require_live: bool = False, max_held: int | None = None, max_strikes: int | None = None):
         if not lease_s > 0:
             raise ValueError(f"lease_s: expected a positive number of seconds, got {lease_s!r}")
         if int(max_failures) < 1:
@@ -113,6 +126,16 @@ class WorkQueue:
         self.n_failures = 0
         self.n_duplicates = 0
         self.n_stale = 0
+        if max_held is not None and int(max_held) < 1:
+            raise ValueError(f"max_held: expected >= 1, got {max_held!r}")
+        if max_strikes is not None and int(max_strikes) < 1:
+            raise ValueError(f"max_strikes: expected >= 1, got {max_strikes!r}")
+        self.require_live = bool(require_live)
+        self.max_held = None if max_held is None else int(max_held)
+        self.max_strikes = None if max_strikes is None else int(max_strikes)
+        self.live: set[str] = set()
+        self.strikes: dict[str, int] = {}
+        self._last_live_at = None
         for spec in specs:
             self.add(spec)
 
@@ -146,6 +169,35 @@ class WorkQueue:
         """The worker holding an assigned task ('' when it is not assigned)."""
         e = self._tasks[task_id]
         return e.worker_id if e.state == ASSIGNED else ""
+
+    def barred(self, worker_id: str) -> bool:
+        """True when the worker has lost ``max_strikes`` tasks and gets no more work."""
+        return self.max_strikes is not None and self.strikes.get(worker_id, 0) >= self.max_strikes
+
+    def eligible(self, worker_id: str) -> bool:
+        """May this worker be given a task now (live when required, not barred, below ``max_held``)?"""
+        if self.require_live and worker_id not in self.live:
+            return False
+        if self.barred(worker_id):
+            return False
+        return self.max_held is None or len(self.held_by(worker_id)) < self.max_held
+
+    def stalled(self, now: float, after_s: float) -> bool:
+        """Tasks remain, and for ``after_s`` seconds no live worker that may get work was known (the clock
+        starts at the first call). Pure query; the caller decides to fail the run."""
+        if self.finished:
+            self._last_live_at = now
+            return False
+        if any(not self.barred(w) for w in self.live) or self._last_live_at is None:
+            self._last_live_at = now
+            return False
+        return now - self._last_live_at >= after_s
+
+    def worker_alive(self, worker_id: str, now: float | None = None) -> None:
+        """The worker's liveliness token appeared."""
+        self.live.add(worker_id)
+        if now is not None and not self.barred(worker_id):
+            self._last_live_at = now
 
     def held_by(self, worker_id: str) -> list[str]:
         return [tid for tid, e in self._assigned.items() if e.worker_id == worker_id]
@@ -209,6 +261,8 @@ class WorkQueue:
         """Give the next pending task to ``worker_id``; None when nothing is pending."""
         if not worker_id:
             raise ValueError("worker_id: expected a non-empty id, got ''")
+        if not self.eligible(worker_id):
+            return None
         while self._pending:
             tid = self._pending.popleft()
             e = self._tasks[tid]
@@ -283,13 +337,18 @@ class WorkQueue:
     def _withdraw(self, e: _Entry, why: str) -> Outcome:
         tid = e.spec.task_id
         attempt = e.attempt
+        worker = e.worker_id
         self._assigned.pop(tid, None)
-        e.errors.append(f"attempt {attempt} on {e.worker_id}: {why}")
+        e.errors.append(f"attempt {attempt} on {worker}: {why}")
         e.worker_id = ""
-        if e.reissues >= self.max_reissues:
+        self.strikes[worker] = self.strikes.get(worker, 0) + 1
+        charge = worker not in e.charged
+        if charge and e.reissues >= self.max_reissues:
             e.state = FAILED
             return Outcome("gave_up", tid, attempt, why)
-        e.reissues += 1
+        if charge:
+            e.charged.add(worker)
+            e.reissues += 1
         self.n_reissued += 1
         e.state = PENDING
         self._n_pending += 1
@@ -299,6 +358,7 @@ class WorkQueue:
     def worker_lost(self, worker_id: str) -> list[Outcome]:
         """The worker's liveliness disappeared: its tasks go back to the queue ('reissue') or, out of
         re-issues, are given up ('gave_up')."""
+        self.live.discard(worker_id)
         return [self._withdraw(self._tasks[tid], "worker lost") for tid in self.held_by(worker_id)]
 
     def expire(self, now: float) -> list[Outcome]:

@@ -123,6 +123,14 @@ class Harness:
         self.procs: list[NodeProc] = []
         self.session = None
         self._decls = []
+        self._tokens = {}
+
+    def token(self, worker_id, role="screener"):
+        """The liveliness token of a worker played by this session (declared once; the coordinator gives
+        work only to workers with a live token)."""
+        if worker_id not in self._tokens:
+            self._tokens[worker_id] = self.session.liveliness().declare_token(f"kust/{self.run_id}/alive/{role}/{worker_id}")
+        return self._tokens[worker_id]
 
     def node(self, role, *args, run_id=None, node_id=None, options=None, env=None) -> NodeProc:
         argv = [sys.executable, "-m", "kust", "node", role, "--run", run_id or self.run_id, "--no-multicast-scouting"]
@@ -167,8 +175,11 @@ class Harness:
             assert time.monotonic() < deadline, "no subscriber matched"
             time.sleep(0.002)
 
-    def request(self, worker_id, role="screener", run_id=None, header_run=None, timeout=5.0, raw=None):
-        """One WorkRequest query; returns the decoded WorkReply (None when no reply came)."""
+    def request(self, worker_id, role="screener", run_id=None, header_run=None, timeout=5.0, raw=None, live=True):
+        """One WorkRequest query (as a worker with a live token unless ``live`` is false); returns the
+        decoded WorkReply (None when no reply came)."""
+        if live:
+            self.token(worker_id, role)
         seq = M.Sequencer(header_run or self.run_id, worker_id)
         req = M.WorkRequest(header=seq.header(), worker_id=worker_id, role=role)
         key = f"kust/{run_id or self.run_id}/work/{role}"

@@ -31,7 +31,7 @@ def _result(h, task, worker_id, data=None):
 def test_coordinator_hands_out_tasks_merges_results_and_ends_the_run(harness, tmp_path):
     h = harness
     p = _start(h, out_dir=str(tmp_path), linger_s=60.0)
-    token = h.session.liveliness().declare_token(f"kust/{h.run_id}/alive/screener/w1")
+    token = h.token("w1")
     alive = h.collect_alive()
     assert alive.wait_for(lambda it: "w1" in h.alive_ids(it))
     tasks_seen = h.collect(f"kust/{h.run_id}/tasks/*")
@@ -120,7 +120,7 @@ def test_failed_task_is_retried_then_given_up(harness):
 def test_task_of_a_vanished_worker_is_reissued(harness):
     h = harness
     p = _start(h)
-    token = h.session.liveliness().declare_token(f"kust/{h.run_id}/alive/screener/wdead")
+    token = h.token("wdead")
     alive = h.collect_alive()
     assert alive.wait_for(lambda it: "wdead" in h.alive_ids(it))
     lost = h.request("wdead").task
@@ -218,6 +218,14 @@ def test_an_assignment_the_worker_never_received_expires_despite_its_heartbeats(
     assert h.request("w2").status == "none_yet"  # the task its heartbeats named stays with wbusy
 
 
+def _rejections_in_log(log):
+    """Rejections a node's log reports: one per 'rejected N bytes' line, N per 'rejected N more payloads'."""
+    import re
+
+    return (len(re.findall(r"rejected \d+ bytes", log))
+            + sum(int(n) for n in re.findall(r"rejected (\d+) more payloads", log)))
+
+
 def test_hostile_results_do_not_stop_the_coordinator(harness):
     h = harness
     p = _start(h)
@@ -234,7 +242,7 @@ def test_hostile_results_do_not_stop_the_coordinator(harness):
     ]
     for data in hostile:
         pub.put(M.encode(_result(h, task, "w1", data=data)))
-    assert p.wait_log(lambda log: log.count("invalid result") >= len(hostile) or log.count("rejected") >= len(hostile), 30), p.log
+    assert p.wait_log(lambda log: _rejections_in_log(log) >= len(hostile), 30), p.log
     # an attempt that was never issued does not complete a task
     other = h.request("w1").task
     pub.put(M.encode(_result(h, M.Task(header=other.header, task_id=other.task_id, kind=other.kind, stage=1, attempt=7,

@@ -1,0 +1,246 @@
+"""Who may join a run and what each node may say: credentials and zenoh's own access control.
+
+The security model (docs/security.md): the coordinator is the run's zenoh router. It authenticates every
+session that connects with zenoh's user/password authentication (``transport/auth/usrpwd``, a dictionary
+of the run's identities) and filters what each authenticated identity may do with zenoh's access-control
+rules (``access_control``: rules, subjects by username or TLS certificate common name, policies; default
+deny). What the rules allow, for a run ``R`` (everything else is refused by the router):
+
+- a worker ``I`` of role ``ROLE``: publish on ``kust/R/results/I``, ``kust/R/failures/I``,
+  ``kust/R/status/I``, ``kust/R/rejected/I`` (a shooter also on ``kust/R/shooting/**``, keyed by task, not
+  by worker: the coordinator checks those senders itself), ask ``kust/R/work/ROLE``, hold the token
+  ``kust/R/alive/ROLE/I``, subscribe to ``kust/R/finished``; it receives only RunFinished and the replies
+  to its own queries;
+- the recorder and the launcher's observer: subscribe to everything of the run (and its liveliness); the
+  recorder also publishes its own status and rejections and holds its own token;
+- only the coordinator (the router itself, whose own publications are local) publishes tasks, RunConfig,
+  candidates, stage summaries and RunFinished, and only it answers the work queue: no client may declare a
+  queryable or reply.
+
+``kust run`` makes fresh credentials per run (``make_credentials``) and hands each child its own in the
+environment variable ``KUST_AUTH`` (inherited, never on a command line; /proc/<pid>/environ is readable
+by the same user only). The coordinator writes the dictionary zenoh needs to a 0600 file in a private
+0700 directory and removes it once its session is open. ``kust node --auth FILE`` reads the same JSON
+from a file that must not be readable by group or others; ``python -m nodes.access`` writes such files
+for a multi-machine run.
+
+This module is pure apart from the file helpers: no zenoh import (``apply_*`` take a config object with
+zenoh's ``insert_json5``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import stat
+import sys
+import tempfile
+from dataclasses import dataclass
+
+ENV_VAR = "KUST_AUTH"
+FORMAT = "kust.auth/1"
+OBSERVER_ROLES = ("recorder", "launcher")
+
+
+@dataclass(frozen=True)
+class Identity:
+    """One node's credentials: zenoh username (the node id), password, role."""
+
+    user: str
+    password: str
+    role: str
+    cert_common_name: str = ""
+    """With TLS client certificates: the certificate's common name that stands for this identity."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """Every identity of one run."""
+
+    run_id: str
+    identities: dict  # user -> Identity
+
+    def user(self, name: str) -> Identity:
+        return self.identities[name]
+
+
+def make_credentials(run_id: str, nodes: dict) -> Credentials:
+    """Fresh random passwords for ``nodes`` (node id -> role)."""
+    return Credentials(run_id, {n: Identity(n, secrets.token_urlsafe(24), r) for n, r in nodes.items()})
+
+
+def auth_doc(creds: Credentials, node_id: str) -> dict:
+    """What one node gets: its own identity; the coordinator also gets every identity (its dictionary)."""
+    me = creds.user(node_id)
+    doc = {"format": FORMAT, "run_id": creds.run_id, "user": me.user, "password": me.password, "role": me.role}
+    if me.role == "coordinator":
+        doc["identities"] = {i.user: {"password": i.password, "role": i.role, "cert_common_name": i.cert_common_name}
+                             for i in creds.identities.values()}
+    return doc
+
+
+def env_value(creds: Credentials, node_id: str) -> str:
+    return json.dumps(auth_doc(creds, node_id))
+
+
+def parse_auth(text: str, where: str) -> dict:
+    """Check an auth document (JSON text); raises ValueError naming ``where`` and the field."""
+    try:
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise ValueError(f"{where}: expected a {FORMAT} JSON document, got unparsable text ({str(exc)[:80]})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ValueError(f"{where}: expected a {FORMAT} JSON document")
+    for k in ("run_id", "user", "password", "role"):
+        if not isinstance(doc.get(k), str) or not doc[k]:
+            raise ValueError(f"{where}: field {k!r}: expected a non-empty string")
+    ids = doc.get("identities")
+    if ids is not None:
+        if not isinstance(ids, dict) or not all(isinstance(v, dict) and isinstance(v.get("password"), str)
+                                                and isinstance(v.get("role"), str) for v in ids.values()):
+            raise ValueError(f"{where}: field 'identities': expected user -> {{password, role}}")
+    return doc
+
+
+def auth_from_env(environ=None) -> dict | None:
+    environ = os.environ if environ is None else environ
+    text = environ.get(ENV_VAR)
+    return None if not text else parse_auth(text, f"${ENV_VAR}")
+
+
+def auth_from_file(path: str) -> dict:
+    """Read an auth file; it must be a regular file readable by its owner only."""
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the auth file: {exc.strerror}") from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ValueError(f"{path}: expected a file readable by its owner only (chmod 600), got mode {stat.S_IMODE(st.st_mode):o}")
+    with open(path, encoding="utf-8") as fh:
+        return parse_auth(fh.read(), path)
+
+
+# ------------------------------------------------------------------------------------------ the rules
+def _rule(rid, messages, flows, keys):
+    return {"id": rid, "permission": "allow", "messages": list(messages), "flows": list(flows), "key_exprs": list(keys)}
+
+
+def acl_config(run_id: str, identities: dict) -> dict:
+    """zenoh's ``access_control`` section for a run (``identities``: user -> {role, cert_common_name?})."""
+    R = f"kust/{run_id}"
+    rules, subjects, policies = [], [], []
+    for user, ident in sorted(identities.items()):
+        role = ident["role"]
+        if role == "coordinator":
+            continue  # the router itself: its own messages are local
+        sid = f"s-{user}"
+        subj = {"id": sid, "usernames": [user]}
+        if ident.get("cert_common_name"):
+            subj = {"id": sid, "cert_common_names": [ident["cert_common_name"]]}
+        subjects.append(subj)
+        mine = []
+        if role in OBSERVER_ROLES:
+            mine.append(_rule(f"{user}-watch", ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                              ["ingress"], [f"{R}/**"]))
+            mine.append(_rule(f"{user}-see", ["put", "liveliness_token", "reply"], ["egress"], [f"{R}/**"]))
+            if role == "recorder":
+                mine.append(_rule(f"{user}-say", ["put"], ["ingress"], [f"{R}/status/{user}", f"{R}/rejected/{user}"]))
+                mine.append(_rule(f"{user}-token", ["liveliness_token"], ["ingress"], [f"{R}/alive/{role}/{user}"]))
+        else:
+            keys = [f"{R}/results/{user}", f"{R}/failures/{user}", f"{R}/status/{user}", f"{R}/rejected/{user}"]
+            if role == "shooter":
+                keys.append(f"{R}/shooting/**")
+            mine.append(_rule(f"{user}-say", ["put"], ["ingress"], keys))
+            mine.append(_rule(f"{user}-ask", ["query"], ["ingress"], [f"{R}/work/{role}"]))
+            mine.append(_rule(f"{user}-answer", ["reply"], ["egress"], [f"{R}/work/{role}"]))
+            mine.append(_rule(f"{user}-token", ["liveliness_token"], ["ingress"], [f"{R}/alive/{role}/{user}"]))
+            mine.append(_rule(f"{user}-listen", ["declare_subscriber"], ["ingress"], [f"{R}/finished"]))
+            mine.append(_rule(f"{user}-hear", ["put"], ["egress"], [f"{R}/finished"]))
+        rules += mine
+        policies.append({"id": f"p-{user}", "rules": [r["id"] for r in mine], "subjects": [sid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def dictionary_text(identities: dict) -> str:
+    """zenoh's usrpwd dictionary: one ``user:password`` per line (users and passwords have no ':')."""
+    return "".join(f"{u}:{v['password']}\n" for u, v in sorted(identities.items()) if v["role"] != "coordinator")
+
+
+def apply_client_auth(conf, ident) -> None:
+    """A connecting session's user/password (``ident``: an Identity or an auth document)."""
+    user, password = (ident.user, ident.password) if isinstance(ident, Identity) else (ident["user"], ident["password"])
+    conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+
+
+class RouterAuth:
+    """The listening side: writes the dictionary to a private file, inserts usrpwd and access_control.
+    ``cleanup()`` removes the file (zenoh reads it when the session opens)."""
+
+    def __init__(self, doc: dict):
+        self.doc = doc
+        self.dir = None
+        self.path = None
+
+    def apply(self, conf) -> None:
+        ids = self.doc.get("identities") or {}
+        self.dir = tempfile.mkdtemp(prefix="kust-auth-")  # mode 0700
+        self.path = os.path.join(self.dir, "dictionary")
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(dictionary_text(ids))
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.doc["user"], "password": self.doc["password"],
+                                                               "dictionary_file": self.path}))
+        conf.insert_json5("access_control", json.dumps(acl_config(self.doc["run_id"], ids)))
+
+    def cleanup(self) -> None:
+        for p in (self.path, self.dir):
+            if p:
+                try:
+                    (os.rmdir if p == self.dir else os.unlink)(p)
+                except OSError:
+                    pass
+        self.path = self.dir = None
+
+
+def write_auth_files(creds: Credentials, out_dir: str) -> dict:
+    """One 0600 file per node (``<node id>.auth.json``) in ``out_dir`` (made 0700); node id -> path."""
+    os.makedirs(out_dir, mode=0o700, exist_ok=True)
+    os.chmod(out_dir, 0o700)
+    paths = {}
+    for node_id in creds.identities:
+        path = os.path.join(out_dir, f"{node_id}.auth.json")
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            json.dump(auth_doc(creds, node_id), fh)
+        os.chmod(path, 0o600)
+        paths[node_id] = path
+    return paths
+
+
+def main(argv=None) -> int:
+    """``python -m nodes.access --run ID --node coordinator=coordinator --node screener-1=screener ... --out DIR``:
+    credentials for a run spread over machines (copy each node's file to its machine only)."""
+    p = argparse.ArgumentParser(prog="python -m nodes.access", description=main.__doc__)
+    p.add_argument("--run", required=True, help="run id")
+    p.add_argument("--node", action="append", required=True, metavar="ID=ROLE", help="a node of the run (repeat)")
+    p.add_argument("--out", required=True, metavar="DIR", help="where the 0600 files go")
+    args = p.parse_args(argv)
+    nodes = {}
+    for item in args.node:
+        nid, _, role = item.partition("=")
+        if not nid or not role or ":" in nid:
+            print(f"--node: expected ID=ROLE (no ':' in the id), got {item!r}", file=sys.stderr)
+            return 2
+        nodes[nid] = role
+    if "coordinator" not in nodes.values():
+        print("--node: expected one node with role coordinator", file=sys.stderr)
+        return 2
+    for path in write_auth_files(make_credentials(args.run, nodes), args.out).values():
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
