@@ -7,9 +7,10 @@ with the grid in ``[coordinator.stage1]``), optionally ``[screener]`` and ``[rec
 
 from __future__ import annotations
 
+import json
+import signal
 import sys
 import time
-import tomllib
 import uuid
 from importlib import resources
 from pathlib import Path
@@ -18,10 +19,14 @@ import messages as M
 from kust.errors import InputError
 from kust.tour import screening
 
-from .local_swarm import LocalSwarm, SwarmError
+from nodes.options import check_options
+from nodes.runtime import read_toml
 
-PROFILE_TABLES = {"run", "coordinator", "screener", "recorder"}
-RUN_KEYS = {"name", "workers", "description"}
+from .local_swarm import Interrupted, LocalSwarm, SwarmError
+
+PROFILE_TABLES = {"run", "coordinator", "screener", "shooter", "recorder"}
+RUN_KEYS = {"name", "workers", "description", "max_restarts", "auth"}
+EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 
 def profile_path(profile: str) -> Path:
@@ -37,10 +42,9 @@ def load_profile(profile: str) -> dict:
     """Read and check a profile; returns its tables (the grid resolved with defaults)."""
     path = profile_path(profile)
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(str(path))
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     unknown = set(data) - PROFILE_TABLES
     if unknown:
         raise InputError(f"{path}: unknown table(s) {sorted(unknown)} (expected some of {sorted(PROFILE_TABLES)})")
@@ -50,13 +54,27 @@ def load_profile(profile: str) -> dict:
     workers = run.get("workers", 2)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise InputError(f"{path}: [run] workers: expected an integer >= 1, got {workers!r}")
+    max_restarts = run.get("max_restarts", 3)
+    if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
+        raise InputError(f"{path}: [run] max_restarts: expected an integer >= 0, got {max_restarts!r}")
+    auth = run.get("auth", True)
+    if not isinstance(auth, bool):
+        raise InputError(f"{path}: [run] auth: expected true or false, got {auth!r}")
+    for table in PROFILE_TABLES - {"run"}:
+        if not isinstance(data.get(table, {}), dict):
+            raise InputError(f"{path}: [{table}]: expected a table, got {data[table]!r}")
+        try:
+            check_options(table, data.get(table, {}), f"{path}: [{table}]")
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
     coord = dict(data.get("coordinator", {}))
     try:
         coord["stage1"] = screening.resolve_grid(coord.get("stage1", {}))
     except InputError as exc:
         raise InputError(f"{path}: [coordinator.stage1]: {exc}") from None
     return {"path": str(path), "name": str(run.get("name", path.stem)), "workers": workers, "coordinator": coord,
-            "screener": dict(data.get("screener", {})), "recorder": dict(data.get("recorder", {}))}
+            "screener": dict(data.get("screener", {})), "shooter": dict(data.get("shooter", {})),
+            "recorder": dict(data.get("recorder", {})), "max_restarts": max_restarts, "auth": auth}
 
 
 class _Progress:
@@ -99,9 +117,14 @@ class _Progress:
 
 
 def run_job(profile: str = "full", workers: int | None = None, out=None, record=None, run_id: str | None = None,
-            quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None) -> int:
+            quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None,
+            auth: bool | None = None) -> int:
     """Run stage one on a local swarm (or, with ``tours``, the low-thrust conversion of those tour files on
-    shooter nodes); returns the exit code (0: ok, 1: the run failed or a node died)."""
+    shooter nodes); returns the exit code: 0 the run finished and its result files match the recorded
+    digest (lost workers or a lost recorder are reported, not fatal), 1 the run failed, 130/143 stopped by
+    SIGINT/SIGTERM (every process of the run stopped, the recording finished).
+
+    ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control."""
     stream = stream or sys.stdout
     prof = load_profile(profile)
     n_workers = int(workers or prof["workers"])
@@ -123,7 +146,12 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
     if tours:
         from kust.tour.model import read_tour
 
-        docs = [read_tour(p).to_dict() for p in tours]
+        docs = []
+        for p in tours:
+            try:
+                docs.append(read_tour(p).to_dict())
+            except RecursionError:
+                raise InputError(f"{p}: expected JSON nested at most a few levels deep") from None
         coord_opts["shoot"] = {"tours": docs}
         role, n_tasks, size = "shooter", len(docs), None
         if not quiet:
@@ -139,27 +167,88 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
     t0 = time.monotonic()
     finished = None
     problems: list[str] = []
+    interrupted = None
+    use_auth = prof["auth"] if auth is None else bool(auth)
     with open(log_path, "w", encoding="utf-8") as log_fh:
         tee = _Tee(log_fh, sys.stderr if verbose else None)
         swarm = LocalSwarm(run_id, workers={role: n_workers}, coordinator_options=coord_opts,
-                           worker_options=prof["screener"] if role == "screener" else {}, recorder_out=record, recorder_options=prof["recorder"],
-                           log_stream=tee)
+                           worker_options=prof[role], recorder_out=record, recorder_options=prof["recorder"],
+                           log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth)
+        previous = swarm.install_signal_handlers()
         try:
-            with swarm:
-                deadline = time.monotonic() + timeout_s
-                while finished is None and time.monotonic() < deadline:
-                    finished = swarm.wait_finished(timeout=0.5)
-                    progress.show(swarm, t0)
-                progress.show(swarm, t0, final=True)
-        except SwarmError as exc:
-            problems.append(str(exc))
-        except KeyboardInterrupt:
-            swarm.stop(wait_s=0)
-            stream.write("\ninterrupted\n")
-            return 130
-        problems += [p for p in swarm.stop() if p not in problems]
+            try:
+                with swarm:
+                    deadline = time.monotonic() + timeout_s
+                    while finished is None and time.monotonic() < deadline:
+                        finished = swarm.wait_finished(timeout=0.5)
+                        for line in swarm.restart_dead_workers():
+                            _say(stream, quiet, f"worker lost: {line}")
+                        progress.show(swarm, t0)
+                    progress.show(swarm, t0, final=True)
+            except SwarmError as exc:
+                problems.append(str(exc))
+            except Interrupted as exc:
+                interrupted = exc.signum
+                swarm.stop(wait_s=0, grace_s=3.0)
+            problems += [p for p in swarm.stop() if p not in problems]
+        finally:
+            swarm.kill_all()  # whatever happened above, nothing of this run outlives it
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     elapsed = time.monotonic() - t0
-    return _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path)
+    if interrupted is not None:
+        name = signal.Signals(interrupted).name
+        stream.write(f"\nkust run {run_id}: interrupted by {name} after {elapsed:.1f} s; every process of the run stopped"
+                     f"\n  recording         {record}\n  node logs         {log_path}\n")
+        stream.flush()
+        return EXIT_SIGNAL[interrupted]
+    losses = swarm.losses()
+    problems = [p for p in problems if not any(p.startswith(f"{c.node_id} ({c.role}) exited") for c in swarm.children.values()
+                                               if c.role != "coordinator")]
+    if swarm.untrusted:
+        n = sum(swarm.untrusted.values())
+        (key, why), _ = swarm.untrusted.most_common(1)[0]
+        _say(stream, quiet, f"ignored {n} message(s) the coordinator did not send (e.g. on {key}: {why})")
+    if finished is not None and finished.status == "ok" and not problems:
+        problem = verify_outputs(finished, out, role)
+        if problem:
+            problems.append(problem)
+    return _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses,
+                    swarm.restarts)
+
+
+def _say(stream, quiet, line):
+    if not quiet:
+        stream.write(line + "\n")
+        stream.flush()
+
+
+def verify_outputs(finished, out: Path, role: str) -> str:
+    """'' when the run's result files are where this launcher expects them and match the digest the
+    coordinator published (and the recorder recorded); else the problem, one line."""
+    s = finished.summary
+    if role == "screener":
+        path = out / "stage1.json"
+        if finished.outputs.get("stage1") != str(path):
+            return f"RunFinished names {finished.outputs.get('stage1')!r} as stage1, expected {str(path)!r}"
+        try:
+            head, kept = screening.read_stage1(path)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            return f"{path}: cannot be read back ({exc})"
+        digest = screening.stage1_digest(kept)
+        if digest != head.get("digest") or digest != s.get("digest"):
+            return f"{path}: digest {digest} does not match the recorded digest {s.get('digest')}"
+        return ""
+    if s.get("best") is None:
+        return ""
+    path = out / "solution"
+    if finished.outputs.get("solution") != str(path) or not (path / "summary.json").is_file():
+        return f"{path}: the solution the coordinator reported is not there"
+    try:
+        json.loads((path / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        return f"{path}/summary.json: cannot be read back ({exc})"
+    return ""
 
 
 class _Tee:
@@ -175,8 +264,16 @@ class _Tee:
             s.flush()
 
 
-def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path) -> int:
+def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses=(), restarts=()) -> int:
     ok = finished is not None and finished.status == "ok" and not problems
+    try:
+        return _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, ok)
+    except (KeyError, TypeError, ValueError) as exc:  # a summary we cannot print is not a crash
+        stream.write(f"kust run {run_id}: {finished.status if finished else 'no result'}; summary not printable ({exc})\n")
+        return 0 if ok else 1
+
+
+def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, ok) -> int:
     if quiet and ok:
         return 0
     w = stream.write
@@ -203,11 +300,17 @@ def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size
               f"{s['n_bodies_reached']} asteroids reached)\n")
             w(f"  tasks             {s['n_tasks']} ({s['n_reissued']} re-issued, {s['n_failures']} failures, {s['n_duplicates']} duplicate results)\n")
             w(f"  digest            {s['digest']}\n")
+        elif "error" in s:
+            w(f"  {s['error']}\n")
         else:
             w(f"  {s}\n")
         for name, path in sorted(finished.outputs.items()):
             w(f"  {name:<17} {path}\n")
     w(f"  recording         {record}\n  node logs         {log_path}\n")
+    for p in losses:
+        w(f"lost: {p}\n")
+    if any(p.startswith("recorder ") for p in losses):
+        w(f"lost: the recording {record} is incomplete (its recorder died); the result files are complete\n")
     for p in problems:
         w(f"problem: {p}\n")
     stream.flush()

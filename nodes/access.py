@@ -147,12 +147,17 @@ def acl_config(run_id: str, identities: dict) -> dict:
             mine.append(_rule(f"{user}-see", ["put", "liveliness_token", "reply"], ["egress"], [f"{R}/**"]))
             if role == "recorder":
                 mine.append(_rule(f"{user}-say", ["put"], ["ingress"], [f"{R}/status/{user}", f"{R}/rejected/{user}"]))
+                mine.append(_rule(f"{user}-matched", ["declare_subscriber"], ["egress"], [f"{R}/**"]))
                 mine.append(_rule(f"{user}-token", ["liveliness_token"], ["ingress"], [f"{R}/alive/{role}/{user}"]))
         else:
             keys = [f"{R}/results/{user}", f"{R}/failures/{user}", f"{R}/status/{user}", f"{R}/rejected/{user}"]
             if role == "shooter":
                 keys.append(f"{R}/shooting/**")
             mine.append(_rule(f"{user}-say", ["put"], ["ingress"], keys))
+            # a publisher sends only where it knows a subscriber, so it must learn of the subscriptions
+            # (kust/R/** of the recorder, kust/R/results/* of the coordinator: a rule matches a declared
+            # key expression it includes) and of the work queue
+            mine.append(_rule(f"{user}-matched", ["declare_subscriber", "declare_queryable"], ["egress"], [f"{R}/**"]))
             mine.append(_rule(f"{user}-ask", ["query"], ["ingress"], [f"{R}/work/{role}"]))
             mine.append(_rule(f"{user}-answer", ["reply"], ["egress"], [f"{R}/work/{role}"]))
             mine.append(_rule(f"{user}-token", ["liveliness_token"], ["ingress"], [f"{R}/alive/{role}/{user}"]))

@@ -40,6 +40,8 @@ def register_run(parser):
     parser.add_argument("--tours", nargs="+", metavar="TOUR.json", default=None,
                         help="instead of stage one, convert these impulsive tours to low thrust on shooter nodes (one per "
                              "worker) and keep the best validated solution in DIR/solution/")
+    parser.add_argument("--no-auth", dest="auth", action="store_false", default=None,
+                        help="no per-run credentials and access control (default: on; docs/security.md)")
     parser.set_defaults(func=_run)
 
 
@@ -49,4 +51,5 @@ def _run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
-                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours)
+                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours,
+                   auth=args.auth)

@@ -379,7 +379,8 @@ def run(cfg: NodeConfig, stop: threading.Event) -> int:
                 if co.queue.finished:
                     co.finish()
                 elif co.queue.stalled(now, co.stall_s):
-                    why = f"stalled: {co.queue.n_pending + co.queue.n_assigned} task(s) left and no live worker for {co.stall_s:g} s"
+                    why = (f"stalled: {co.queue.n_pending + co.queue.n_assigned} task(s) left and no live worker that may get work "
+                           f"for {co.stall_s:g} s (barred after losing tasks: {sorted(w for w in co.queue.strikes if co.queue.barred(w)) or 'none'})")
                     co.log.error("%s", why)
                     co._finished("failed", {"error": why, **co.queue.summary()}, {})
             if co.phase == "finished" and (not co.workers or now - co.finished_at > co.linger_s):
