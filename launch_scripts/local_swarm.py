@@ -133,6 +133,11 @@ class LocalSwarm:
         self.counts: collections.Counter = collections.Counter()
         self.finished_payload: bytes | None = None
         self._finished_msg = None
+        self._candidates: list = []  # RunFinished messages that look like the coordinator's, in arrival order
+        self._judged: dict = {}  # message id -> believed?
+        self.verify = None
+        """``verify(RunFinished) -> ''|problem``: an 'ok' RunFinished is believed only when its result files
+        check out (run_job sets it); a 'failed' or 'stopped' one only once the coordinator has exited."""
         self.last_status: dict[str, bytes] = {}
         self._taps: list = []
         self._log_lock = threading.Lock()
@@ -257,12 +262,11 @@ class LocalSwarm:
             key = str(sample.key_expr)
             topic = key.split("/", 3)[2] if key.count("/") >= 2 else key
             payload = sample.payload.to_bytes()
-            fin = self._trusted_finished(key, payload) if topic == "finished" and self.finished_payload is None else None
+            fin = self._trusted_finished(key, payload) if topic == "finished" else None
             with self._cv:
                 self.counts[topic] += 1
-                if fin is not None:
-                    self.finished_payload = payload
-                    self._finished_msg = fin
+                if fin is not None and len(self._candidates) < 100:
+                    self._candidates.append(fin)
                 elif topic == "status" and key.rsplit("/", 1)[-1] == self.coordinator_id:
                     self.last_status[self.coordinator_id] = payload
                 self._cv.notify_all()
@@ -379,10 +383,30 @@ class LocalSwarm:
         self.wait_alive(ids)
         return self
 
+    def _believe(self, msg) -> bool:
+        if msg.status == "ok":
+            if msg.id not in self._judged:
+                problem = self.verify(msg) if self.verify is not None else ""
+                if problem:
+                    self.untrusted[("finished", f"RunFinished ok whose results do not check out: {problem}")] += 1
+                self._judged[msg.id] = not problem
+            return self._judged[msg.id]
+        co = self.children.get(self.coordinator_id)
+        return co is None or co.returncode is not None
+
     def finished(self):
-        """The run's RunFinished message once seen from the coordinator (decoded, checked), else None."""
-        with self._cv:
-            return self._finished_msg if self.finished_payload is not None else None
+        """The run's RunFinished once believed (see ``verify``), else None. Without authentication anyone
+        can publish one that claims the coordinator as sender: a forgery whose results do not check out,
+        or a 'failed' one while the coordinator still runs, is ignored and the launcher waits on."""
+        if self._finished_msg is None:
+            with self._cv:
+                candidates = list(self._candidates)
+            for msg in candidates:
+                if self._believe(msg):
+                    self._finished_msg = msg
+                    self.finished_payload = M.encode(msg)
+                    break
+        return self._finished_msg
 
     def wait_finished(self, timeout: float):
         """Wait (bounded) for RunFinished; returns it, or None on timeout. Raises SwarmError if the
@@ -390,7 +414,7 @@ class LocalSwarm:
 
         def done():
             co = self.children[self.coordinator_id]
-            if self.finished_payload is None and co.returncode is not None:
+            if self.finished() is None and co.returncode is not None:
                 raise SwarmError(f"coordinator exited with status {co.returncode} before the run finished:\n{co.tail()}")
             return self.finished_payload is not None
 

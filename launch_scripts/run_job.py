@@ -174,6 +174,7 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
         swarm = LocalSwarm(run_id, workers={role: n_workers}, coordinator_options=coord_opts,
                            worker_options=prof[role], recorder_out=record, recorder_options=prof["recorder"],
                            log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth)
+        swarm.verify = lambda fin: verify_outputs(fin, out, role)
         previous = swarm.install_signal_handlers()
         try:
             try:

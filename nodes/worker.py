@@ -33,7 +33,7 @@ import traceback
 
 import messages as M
 
-from .runtime import Node, NodeConfig
+from .runtime import Node, NodeConfig, open_session
 
 _MATCH_TIMEOUT_S = 5.0
 
@@ -44,7 +44,10 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
     max_backoff = float(opts.get("max_backoff_s", 1.0))
     prefetch = bool(opts.get("prefetch", prefetch_default))
     give_up_s = float(opts.get("coordinator_timeout_s", 600.0))
-    with Node(cfg, stop) as node:
+    session = _open(cfg, stop, give_up_s)
+    if session is None:
+        return 3 if not stop.is_set() else 0
+    with Node(cfg, stop, session=session) as node:
         log = node.log
         node.subscribe(node.key(M.RunFinished), "finished")
         if warmup is not None:
@@ -60,6 +63,7 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
         backoff = 0.05
         silent_since = None
         last_answer = time.monotonic()
+        finished_seen = False
         rc = 0
         pending = None  # the reply handler of a query in flight
         t_first = None
@@ -72,12 +76,16 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
         while not stop.is_set():
             item = node.inbox.get(0)
             if item is not None and item[0] == "finished":
+                # a RunFinished is only a hint (without access control anyone may publish one): the
+                # worker leaves when the work queue says run_over, or when nobody answers any more
                 if node.decode_sample(item[1], M.RunFinished) is not None:
-                    log.info("run finished: leaving")
-                    break
+                    finished_seen = True
                 continue
             reply = _first_reply(node, pending if pending is not None else ask(), work_key)
             pending = None
+            if reply is None and finished_seen:
+                log.info("run finished: leaving")
+                break
             if reply is None:
                 if time.monotonic() - last_answer > give_up_s:
                     log.error("no coordinator answered on %s for %.0f s (coordinator_timeout_s): giving up", work_key, give_up_s)
@@ -123,17 +131,55 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
         return rc
 
 
+def _open(cfg: NodeConfig, stop: threading.Event, give_up_s: float):
+    """The worker's session; in client mode zenoh refuses to open while nothing listens at the endpoint,
+    so try again (backing off to 1 s) until ``give_up_s``. None when it gave up (said so) or was stopped."""
+    import logging
+
+    import zenoh
+
+    log = logging.getLogger(f"kust.{cfg.role}")
+    deadline = time.monotonic() + give_up_s
+    wait = 0.05
+    said = False
+    while True:
+        try:
+            return open_session(cfg)
+        except zenoh.ZError as exc:
+            if time.monotonic() + wait > deadline:
+                log.error("no coordinator answered at %s for %.0f s (coordinator_timeout_s): giving up (%s)",
+                          list(cfg.connect), give_up_s, str(exc).split(" at ")[0])
+                return None
+            if not said:
+                log.info("cannot connect to %s yet (%s); trying again", list(cfg.connect), str(exc).split(" at ")[0])
+                said = True
+        if stop.wait(wait):
+            return None
+        wait = min(1.0, wait * 2)
+
+
 def _first_reply(node: Node, replies, work_key: str):
-    """The first valid WorkReply of a query (waits for the query to end; bounded by its timeout)."""
-    reply = None
+    """The answer of a query (waits for the query to end; bounded by its timeout). Only the coordinator
+    should answer; when several replies come (without access control anyone can declare a queryable on
+    the work key), a task wins, and 'run_over' or 'wrong_run' counts only when no reply says otherwise:
+    a rogue answering 'run_over' cannot send the workers home while the coordinator hands out work."""
+    valid = []
     for r in replies:
         if r.ok is None:
             node.log.warning("error reply on %s: %s", work_key, r.err.payload.to_bytes()[:200] if r.err else "?")
             continue
         msg = node.decode_payload(work_key, r.ok.payload.to_bytes(), M.WorkReply)
-        if msg is not None and reply is None:
-            reply = msg
-    return reply
+        if msg is not None:
+            valid.append(msg)
+    if not valid:
+        return None
+    for status in ("task", "none_yet"):
+        for msg in valid:
+            if msg.status == status:
+                return msg
+    if len({m.status for m in valid}) > 1:
+        return node.make_query(M.WorkReply, status="none_yet", retry_after_s=0.2)
+    return valid[0]
 
 
 def _do_task(node: Node, task, kinds: dict, result_key: str, failure_key: str, compute=None) -> None:

@@ -120,3 +120,43 @@ class KustRun:
             except OSError:
                 pass
         self.wait(10)
+
+
+def cmdline(pid: int) -> list[str]:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return [a.decode() for a in fh.read().split(b"\0") if a]
+    except OSError:
+        return []
+
+
+def environ(pid: int) -> dict:
+    try:
+        with open(f"/proc/{pid}/environ", "rb") as fh:
+            items = [a.decode(errors="replace") for a in fh.read().split(b"\0") if a]
+    except OSError:
+        return {}
+    return dict(i.split("=", 1) for i in items if "=" in i)
+
+
+def node_pids(launcher_pid: int) -> dict:
+    """node id -> pid of every `kust node` the launcher started (what `ps` shows anyone on the host)."""
+    out = {}
+    for p in descendants(launcher_pid):
+        argv = cmdline(p)
+        if "node" in argv and "--id" in argv:
+            out[argv[argv.index("--id") + 1]] = p
+    return out
+
+
+def endpoint_and_run(launcher_pid: int):
+    """The coordinator's endpoint and the run id, read from its command line as any local user can."""
+    argv = cmdline(node_pids(launcher_pid)["coordinator"])
+    return argv[argv.index("--listen") + 1], argv[argv.index("--run") + 1]
+
+
+def result_line(output: str, name: str) -> str:
+    for line in output.splitlines():
+        if line.strip().startswith(name):
+            return line.split()[-1]
+    return ""
