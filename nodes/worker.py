@@ -32,6 +32,7 @@ import time
 import traceback
 
 import messages as M
+import zenoh
 
 from .runtime import Node, NodeConfig, open_session
 
@@ -71,7 +72,9 @@ def serve(cfg: NodeConfig, stop: threading.Event, role: str, kinds: dict, warmup
 
         def ask():
             req = node.make_query(M.WorkRequest, worker_id=cfg.node_id, role=role)
-            return node.session.get(work_key, payload=M.encode(req), timeout=query_timeout)
+            # every queryable on the key answers, unconsolidated: a rogue one cannot hide the coordinator
+            return node.session.get(work_key, payload=M.encode(req), timeout=query_timeout,
+                                    target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE)
 
         while not stop.is_set():
             item = node.inbox.get(0)

@@ -100,9 +100,10 @@ def test_an_intruder_cannot_connect_and_a_worker_with_credentials_cannot_act_as_
         stolen = json.loads(environ(node_pids(run.proc.pid)["screener-1"])["KUST_AUTH"])
         assert "identities" not in stolen  # a worker holds its own password, nobody else's
         s = _client(endpoint, stolen)
-        sessions.append(s)
+        spy = _client(endpoint, stolen)  # a second session: what the router lets through, not local delivery
+        sessions += [s, spy]
         seen = []
-        s.declare_subscriber(f"kust/{run_id}/**", lambda smp: seen.append(str(smp.key_expr)))
+        spy.declare_subscriber(f"kust/{run_id}/**", lambda smp: seen.append(str(smp.key_expr)))
         q = _rogue_queue(s, run_id)
         put = lambda k, b: s.put(f"kust/{run_id}/{k}", b, congestion_control=zenoh.CongestionControl.BLOCK)
         seq = M.Sequencer(run_id, "screener-2")
@@ -115,8 +116,7 @@ def test_an_intruder_cannot_connect_and_a_worker_with_credentials_cannot_act_as_
         put("config", b"\x00")
         assert _finish(run) == 0, run.output
         q.undeclare()
-        assert {k.split("/")[2] for k in seen} <= {"finished", "results"}, set(seen)  # results: its own (local) puts
-        assert not any("/results/" in k and not k.endswith("/screener-2") for k in seen)
+        assert {k.split("/")[2] for k in seen} <= {"finished"}, set(seen)  # kust/<run>/** is refused it; at most RunFinished
     finally:
         for s in sessions:
             close_session(s)
