@@ -208,15 +208,18 @@ def test_a_task_grabber_cannot_exhaust_the_reissue_budget(tmp_path, reference):
         endpoint, run_id = endpoint_and_run(run.proc.pid)
         s = _client(endpoint)
         sessions.append(s)
-        s.liveliness().declare_token(f"kust/{run_id}/alive/screener/grabber")
+        token = s.liveliness().declare_token(f"kust/{run_id}/alive/screener/grabber")  # kept: dropped, it is undeclared
         seq = M.Sequencer(run_id, "grabber")
         grabbed = 0
+        statuses = []
         for _ in range(200):  # bounded: ask until the run is over
             if run.proc.poll() is not None:
                 break
             req = M.WorkRequest(header=seq.header(), worker_id="grabber", role="screener")
             for r in s.get(f"kust/{run_id}/work/screener", payload=M.encode(req), timeout=2.0):
-                if r.ok is not None and M.decode(r.ok.payload.to_bytes()).status == "task":
+                st = M.decode(r.ok.payload.to_bytes()).status if r.ok is not None else r.err
+                statuses.append(st)
+                if st == "task":
                     grabbed += 1
             time.sleep(0.1)  # a grabber's own pace, not a wait for a condition
         assert _finish(run) == 0, run.output
@@ -224,7 +227,7 @@ def test_a_task_grabber_cannot_exhaust_the_reissue_budget(tmp_path, reference):
         for s in sessions:
             close_session(s)
         run.kill_everything()
-    assert grabbed >= 1
+    assert grabbed >= 1, statuses[:20]
     assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
 
 
