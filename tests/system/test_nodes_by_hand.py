@@ -39,12 +39,20 @@ class Proc:
                 self.p.wait()
 
 
-def _alive(endpoint, run_id, want, timeout=120.0, procs=()):
+def _client_config(endpoint, auth_file=None):
     c = zenoh.Config()
     c.insert_json5("mode", '"client"')
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
     c.insert_json5("listen/endpoints", "[]")
+    if auth_file is not None:
+        doc = json.loads(Path(auth_file).read_text())
+        c.insert_json5("transport/auth/usrpwd", json.dumps({"user": doc["user"], "password": doc["password"]}))
+    return c
+
+
+def _alive(endpoint, run_id, want, timeout=120.0, procs=(), auth_file=None):
+    c = _client_config(endpoint, auth_file)
     deadline = time.monotonic() + timeout
     while True:
         try:
@@ -65,21 +73,35 @@ def _alive(endpoint, run_id, want, timeout=120.0, procs=()):
 
 
 def test_a_run_from_separately_started_nodes(tmp_path):
+    """As docs/security.md shows it: credentials made by `python -m nodes.access`, one 0600 file per node."""
     run_id = f"hand-{uuid.uuid4().hex[:6]}"
     ep = f"tcp/127.0.0.1:{free_port()}"
+    creds = tmp_path / "creds"
+    made = subprocess.run([sys.executable, "-m", "nodes.access", "--run", run_id, "--node", "co=coordinator", "--node", "rec=recorder",
+                           "--node", "w1=screener", "--node", "w2=screener", "--node", "watcher=launcher", "--out", str(creds)],
+                          capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    assert all((p.stat().st_mode & 0o077) == 0 for p in creds.iterdir()) and (creds.stat().st_mode & 0o077) == 0
+    auth = lambda nid: ["--auth", str(creds / f"{nid}.auth.json")]
     base = [sys.executable, "-m", "kust", "node"]
     common = ["--config", str(CONFIG), "--run", run_id, "--no-multicast-scouting"]
     grid = json.dumps({"max_bodies": 48, "chunk_bodies": 16})
     procs = []
     try:
-        co = Proc(base + ["coordinator", *common, "--id", "co", "--mode", "router", "--listen", ep,
+        co = Proc(base + ["coordinator", *common, "--id", "co", "--mode", "router", "--listen", ep, *auth("co"),
                           "--set", f"out_dir={tmp_path}", "--set", f"stage1={grid}"])
         procs.append(co)
-        assert _alive(ep, run_id, {"co"}, procs=procs)
-        rec = Proc(base + ["recorder", *common, "--id", "rec", "--mode", "client", "--connect", ep,
+        assert _alive(ep, run_id, {"co"}, procs=procs, auth_file=creds / "watcher.auth.json")
+        try:
+            zenoh.open(_client_config(ep)).close()
+            raise AssertionError("a session without credentials connected")
+        except zenoh.ZError:
+            pass
+        rec = Proc(base + ["recorder", *common, "--id", "rec", "--mode", "client", "--connect", ep, *auth("rec"),
                            "--set", f"out={tmp_path / 'run.mcap'}"])
         procs.append(rec)
-        workers = [Proc(base + ["screener", *common, "--id", f"w{k}", "--mode", "client", "--connect", ep]) for k in (1, 2)]
+        workers = [Proc(base + ["screener", *common, "--id", f"w{k}", "--mode", "client", "--connect", ep, *auth(f"w{k}")])
+                   for k in (1, 2)]
         procs += workers
         assert co.p.wait(240) == 0, "".join(co.lines)  # it ends by itself once the workers have left
         for w in workers:
