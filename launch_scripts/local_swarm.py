@@ -541,6 +541,9 @@ class LocalSwarm:
             self.stop(wait_s=0, grace_s=min(self.grace_s, 3.0))
             raise
 
-    def __exit__(self, *exc):
-        self.stop()
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is Interrupted:  # the user wants out: a short grace, the recorder still finishes
+            self.stop(wait_s=0, grace_s=min(self.grace_s, 3.0))
+        else:
+            self.stop()
         return False

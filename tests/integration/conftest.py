@@ -130,6 +130,9 @@ class Harness:
         work only to workers with a live token)."""
         if worker_id not in self._tokens:
             self._tokens[worker_id] = self.session.liveliness().declare_token(f"kust/{self.run_id}/alive/{role}/{worker_id}")
+            for p in self.procs:  # wait (bounded) until a coordinator of this harness has taken note of it
+                if "coordinator" in p.argv and p.proc.poll() is None:
+                    p.wait_log(lambda log: f"{role} {worker_id} is alive" in log, 10.0)
         return self._tokens[worker_id]
 
     def node(self, role, *args, run_id=None, node_id=None, options=None, env=None) -> NodeProc:

@@ -18,10 +18,10 @@ GRID = {"stage1": {"body_stride": 6, "chunk_bodies": 60, "tof_step_days": 2.5}, 
 def test_a_worker_that_cannot_start_is_reported_with_its_log():
     swarm = LocalSwarm(f"l-{uuid.uuid4().hex[:6]}", workers={"screener": 1}, coordinator_options=GRID,
                        worker_options={"query_timeout_s": "soon"}, log_stream=None)
-    with pytest.raises(SwarmError, match=r"screener-1 \(screener\) exited with status 1") as exc:
+    with pytest.raises(SwarmError, match=r"screener-1 \(screener\) exited with status 2") as exc:
         with swarm:
             pass
-    assert "could not convert string to float" in str(exc.value)  # the child's own traceback tail
+    assert "query_timeout_s: expected a positive number, got 'soon'" in str(exc.value)  # the child's own last line
     assert all(c.returncode is not None for c in swarm.children.values())  # nothing left running
 
 
