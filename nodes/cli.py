@@ -17,8 +17,13 @@ def register_node(parser):
 
 
 def _node(args) -> int:
+    from . import access
+
     try:
         cfg = config_from_args(args.role, args)
+        doc = access.auth_from_file(cfg.auth_file) if cfg.auth_file else None
+        if doc is not None and doc["run_id"] != cfg.run_id:
+            raise ValueError(f"{cfg.auth_file}: expected credentials for run {cfg.run_id!r}, got run {doc['run_id']!r}")
     except ValueError as exc:
         raise InputError(str(exc)) from None
     return run_node(cfg)

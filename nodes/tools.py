@@ -238,7 +238,8 @@ def inspect_report(rec: Recording, top: int = 10, task: Optional[str] = None) ->
         first_errors = json.loads(counts_meta.get("first_errors", "{}"))
     for k, r in rejected.items():
         r["error"] = first_errors.get(k, "")
-    rejections_by_nodes = [{"node_id": r.node_id, "key": r.key, "error": r.error, "payload_size": r.payload_size}
+    rejections_by_nodes = [{"node_id": r.node_id, "key": r.key, "error": r.error, "payload_size": r.payload_size,
+                            "count": r.count, "sender": r.sender}
                            for r in rec.messages(M.Rejected)]
 
     counts_check = None
@@ -338,7 +339,8 @@ def format_inspect(rep: dict) -> str:
         for r in rep["rejected_payloads"]:
             out.append(f"  {r['count']} payload(s) on {r['key']}: {r['error']}")
         for r in rep["rejected_by_nodes"]:
-            out.append(f"  {r['node_id']} rejected {r['payload_size']} B on {r['key']}: {r['error']}")
+            many = f"{r['count']} payloads (the last {r['payload_size']} B)" if r.get("count", 1) > 1 else f"{r['payload_size']} B"
+            out.append(f"  {r['node_id']} rejected {many} on {r['key']}: {r['error']}")
     out.append("")
     if rep["run_finished"]:
         f = rep["run_finished"]

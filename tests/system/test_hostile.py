@@ -263,6 +263,7 @@ def test_a_flood_of_junk_costs_less_than_twice_the_run(tmp_path, reference):
         run.kill_everything()
     assert (tmp_path / "flood" / "out" / "stage1.json").read_bytes() == reference
     t_base, t_flood = elapsed(base.output), elapsed(run.output)
+    print(f"flood: undisturbed {t_base:.1f} s, with 20 000 junk messages {t_flood:.1f} s")
     assert t_flood < 2 * t_base, (t_base, t_flood)
     log = (tmp_path / "flood" / "out" / "nodes.log").read_text()
     assert log.count("rejected") < 200, log.count("rejected")
