@@ -178,7 +178,15 @@ def test_config_and_cli_probes_get_one_line_and_exit_2(tmp_path):
         assert p.returncode == 2 and expected in p.stderr and str(prof) in p.stderr, (text[:40], p.stderr)
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     node = [sys.executable, "-m", "kust", "node", "screener", "--run", "r1"]
+    loose = tmp_path / "loose.auth.json"
+    loose.write_text("{}")
+    loose.chmod(0o644)
+    other = tmp_path / "other.auth.json"
+    other.write_text(json.dumps({"format": "kust.auth/1", "run_id": "r2", "user": "w", "password": "p", "role": "screener"}))
+    other.chmod(0o600)
     for args, expected in (
+        (["--auth", str(loose)], "expected a file readable by its owner only"),
+        (["--auth", str(other)], "expected credentials for run 'r1'"),
         (["--listen", "tls/127.0.0.1:7447"], "expected TLS keys"),
         (["--connect", "tcp/localhost"], "expected HOST:PORT"),
         (["--connect", "carrier-pigeon/127.0.0.1:1"], "expected a protocol"),
