@@ -17,8 +17,13 @@ def register_node(parser):
 
 
 def _node(args) -> int:
+    from . import access
+
     try:
         cfg = config_from_args(args.role, args)
+        doc = access.auth_from_file(cfg.auth_file) if cfg.auth_file else None
+        if doc is not None and doc["run_id"] != cfg.run_id:
+            raise ValueError(f"{cfg.auth_file}: expected credentials for run {cfg.run_id!r}, got run {doc['run_id']!r}")
     except ValueError as exc:
         raise InputError(str(exc)) from None
     return run_node(cfg)
@@ -40,6 +45,8 @@ def register_run(parser):
     parser.add_argument("--tours", nargs="+", metavar="TOUR.json", default=None,
                         help="instead of stage one, convert these impulsive tours to low thrust on shooter nodes (one per "
                              "worker) and keep the best validated solution in DIR/solution/")
+    parser.add_argument("--no-auth", dest="auth", action="store_false", default=None,
+                        help="no per-run credentials and access control (default: on; docs/security.md)")
     parser.set_defaults(func=_run)
 
 
@@ -49,4 +56,5 @@ def _run(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
-                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours)
+                   run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours,
+                   auth=args.auth)
