@@ -18,13 +18,14 @@ from pathlib import Path
 import messages as M
 from kust.errors import InputError
 from kust.tour import screening
+from kust.tour.config import BUSH_TABLES, BushConfig
 
 from nodes.options import check_options
 from nodes.runtime import read_toml
 
 from .local_swarm import Interrupted, LocalSwarm, SwarmError
 
-PROFILE_TABLES = {"run", "coordinator", "screener", "shooter", "recorder"}
+PROFILE_TABLES = {"run", "coordinator", "screener", "shooter", "expander", "recorder"}
 RUN_KEYS = {"name", "workers", "description", "max_restarts", "auth"}
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
@@ -60,6 +61,14 @@ def load_profile(profile: str) -> dict:
     auth = run.get("auth", True)
     if not isinstance(auth, bool):
         raise InputError(f"{path}: [run] auth: expected true or false, got {auth!r}")
+    # the bush's later-stage tables under [coordinator] are checked by their own typed configuration
+    # (kust.tour.config) and kept for `kust tour grow`; the coordinator node does not take them yet
+    coord_all = data.get("coordinator", {})
+    if not isinstance(coord_all, dict):
+        raise InputError(f"{path}: [coordinator]: expected a table, got {coord_all!r}")
+    bush_tables = {k: v for k, v in coord_all.items() if k in BUSH_TABLES and k != "stage1"}
+    BushConfig.from_dict(bush_tables, str(path), "coordinator.")
+    data = {**data, "coordinator": {k: v for k, v in coord_all.items() if k not in bush_tables}}
     for table in PROFILE_TABLES - {"run"}:
         if not isinstance(data.get(table, {}), dict):
             raise InputError(f"{path}: [{table}]: expected a table, got {data[table]!r}")
