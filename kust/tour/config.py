@@ -165,7 +165,7 @@ class PruneConfig(_Config):
     duration_slack_days: float = _spec("float", 325.0, min=0.0)
     mass_slope_kg_per_year: float = _spec("float", 92.0, min=0.0)
     distinct_days: float = _spec("float", 30.0, min=0.0, closed=False)
-    rank_kg_per_year: float = _spec("float", 120.0, min=0.0)
+    rank_kg_per_year: float = _spec("float", 300.0, min=0.0)
     launch_window_days: float = _spec("float", 120.0, min=0.0, closed=False)
     launch_share: float = _spec("float", 0.2, min=0.0, max=1.0, closed=False)
     prefix_len: int = _spec("int", 2, min=1)

@@ -101,7 +101,7 @@ def test_ranking_trades_mass_against_time_and_quotas_keep_launch_dates():
     cheap_slow = _fake("B", 59000.0, 300.0, 0.10)
     dear_fast = _fake("C", 59000.0, 100.0, 0.30)
     p = BushConfig().replace(prune={"keep": 1, "launch_share": 1.0, "prefix_share": 1.0}).prune
-    # least dv prefers the cheap slow branch; 120 kg/yr makes 200 days worth ~66 kg, more than ~6 kg of dv
+    # least dv prefers the cheap slow branch; the default 300 kg/yr makes 200 days worth ~164 kg, more than ~10 kg of dv
     least_dv = BushConfig().replace(prune={"keep": 1, "rank_kg_per_year": 0.0, "launch_share": 1.0, "prefix_share": 1.0}).prune
     assert prune([dear_fast, cheap_slow], least_dv)[0] == [cheap_slow]
     assert prune([dear_fast, cheap_slow], p)[0] == [dear_fast]
