@@ -225,18 +225,22 @@ class Expand:
         ecfg = task.expand
         W = ecfg.window
         by_prefix: dict = {}
+        n_par: dict = {}  # parents may share bodies and fixed epochs (they differ in the free ones)
         for p in task.parents:
             s = len(p.bodies) + 1 - min(W, len(p.bodies) + 1)
-            by_prefix[(p.bodies, p.epochs[: s + 1])] = p
+            key = (p.bodies, p.epochs[: s + 1])
+            by_prefix[key] = p
+            n_par[key] = n_par.get(key, 0) + 1
         per: dict = {}
         for c in result.items:
             s = len(c.bodies) - min(W, len(c.bodies))
-            p = by_prefix.get((c.bodies[:-1], c.epochs[: s + 1]))
+            key = (c.bodies[:-1], c.epochs[: s + 1])
+            p = by_prefix.get(key)
             where = f"child {'-'.join(c.bodies[-3:])}"
             if p is None:
                 problems.append(f"{where}: its bodies and fixed epochs are not those of a parent of the task")
                 continue
-            per[(p.bodies, p.epochs)] = per.get((p.bodies, p.epochs), 0) + 1
+            per[key] = per.get(key, 0) + 1
             if c.bodies[-1] in p.bodies:
                 problems.append(f"{where}: {c.bodies[-1]} visited twice")
             legs = np.diff(c.epochs)
@@ -250,7 +254,8 @@ class Expand:
             ex = branch_excess(list(result.items), task.capacity.thrust_n, task.capacity.duty)
             problems += [f"child {'-'.join(c.bodies[-3:])}: {e:.3g} km/s of impulse beyond the engine's capacity"
                          for c, e in zip(result.items, ex) if e > 1e-6]
-        problems += [f"parent ...{k[0][-1]}: {n} children (more than {ecfg.max_children})" for k, n in per.items() if n > ecfg.max_children]
+        problems += [f"parent ...{k[0][-1]}: {n} children (more than {ecfg.max_children} each)" for k, n in per.items()
+                     if n > ecfg.max_children * n_par[k]]
         return problems
 
     @staticmethod

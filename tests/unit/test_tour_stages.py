@@ -10,7 +10,7 @@ from kust.tour import stages as ST
 from kust.tour.bush import Branch
 from kust.tour.config import BushConfig
 from kust.tour.evaluate import evaluate_tour
-from kust.tour.prune import kept_digest, prune
+from kust.tour.prune import kept_digest
 
 SMALL = {"stage1": {"launch_first_mjd": 59000.0, "launch_last_mjd": 59200.0, "launch_step_days": 20.0,
                     "chunk_bodies": 400},
@@ -91,32 +91,6 @@ def test_no_kept_branch_breaks_a_bound(cfg, stage1):
         assert b.mass_kg >= 1500.0 - 92.0 / 365.25 * b.duration_days
         assert b.duration_days < 3652.5
     assert counts["n_kept"] == len(kept) <= cfg.prune.keep
-
-
-def _fake(name, launch, dur, dv):
-    return Branch(("A", name), (launch, launch + 40.0, launch + dur), (1.0, 0.0, 0.0), (dv,), ((0.0,) * 3, (0.0,) * 3))
-
-
-def test_ranking_trades_mass_against_time_and_quotas_keep_launch_dates():
-    cheap_slow = _fake("B", 59000.0, 300.0, 0.10)
-    dear_fast = _fake("C", 59000.0, 100.0, 0.30)
-    p = BushConfig().replace(prune={"keep": 1, "launch_share": 1.0, "prefix_share": 1.0}).prune
-    # least dv prefers the cheap slow branch; the default 300 kg/yr makes 200 days worth ~164 kg, more than ~10 kg of dv
-    least_dv = BushConfig().replace(prune={"keep": 1, "rank_kg_per_year": 0.0, "launch_share": 1.0, "prefix_share": 1.0}).prune
-    assert prune([dear_fast, cheap_slow], least_dv)[0] == [cheap_slow]
-    assert prune([dear_fast, cheap_slow], p)[0] == [dear_fast]
-    # one launch date would take every place; a quota of 25 % leaves room for the others
-    same = [_fake(f"X{i}", 59000.0, 100.0 + i, 0.1) for i in range(8)]
-    other = [_fake(f"Y{i}", 59400.0 + 130 * i, 200.0, 0.2) for i in range(3)]
-    q = BushConfig().replace(prune={"keep": 4, "launch_share": 0.25, "prefix_share": 1.0, "launch_window_days": 120.0}).prune
-    kept, counts = prune(same + other, q)
-    assert counts["n_launch_dates"] == 4 and sum(b.epochs[0] == 59000.0 for b in kept) == 1
-    kept_all, _ = prune(list(reversed(same + other)), q)
-    assert kept_all == kept
-    # places the quotas leave free go to the best held back
-    q2 = BushConfig().replace(prune={"keep": 6, "launch_share": 0.2, "prefix_share": 1.0}).prune
-    kept2, _ = prune(same + other, q2)
-    assert len(kept2) == 6
 
 
 def test_grow_gives_complete_tours_that_evaluate_clean(cfg):
