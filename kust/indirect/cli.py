@@ -34,7 +34,7 @@ def register(parser):
 
 def _shoot(args) -> int:
     from ..solution import validate_solution, write_solution
-    from ..tour.cli import example_tours
+    from ..tour.cli import check_bodies, example_tours
     from ..tour.model import read_tour
     from .convert import convert_tour, solution_rows, solution_summary
 
@@ -54,7 +54,7 @@ def _shoot(args) -> int:
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.force:
         raise InputError(f"--out: {out} exists and is not empty (use --force to overwrite)")
-    tour = read_tour(path)
+    tour = check_bodies(read_tour(path))
     hist = open(args.history, "w") if args.history else None
     try:
         def on_step(step):

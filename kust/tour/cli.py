@@ -72,8 +72,19 @@ def _load(args):
         tours = example_tours()
         if args.example not in tours:
             raise InputError(f"--example: expected one of {sorted(tours)}, got {args.example!r}")
-        return read_tour(tours[args.example])
-    return read_tour(args.tour)
+        return check_bodies(read_tour(tours[args.example]))
+    return check_bodies(read_tour(args.tour))
+
+
+def check_bodies(tour):
+    """The tour, or InputError naming the first event whose body is not a GTOC4 asteroid (bad input: exit 2)."""
+    from .. import bodies as B
+
+    table = B.gtoc4_with_earth()
+    for k, e in enumerate(tour.events):
+        if e.body not in table or e.body == B.EARTH:
+            raise InputError(f"{tour.source}: events[{k}].body: expected one of the {len(table) - 1} GTOC4 asteroids, got {e.body!r}")
+    return tour
 
 
 def format_evaluation(res) -> str:

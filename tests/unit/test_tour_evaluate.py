@@ -196,7 +196,8 @@ def test_cli_errors_are_clear(tmp_path):
     unknown = tmp_path / "unknown.json"
     unknown.write_text(json.dumps({"format": "kust.tour/1", "launch": {"mjd": 59000.0}, "events": [{"body": "NOPE", "mjd": 59100.0, "kind": "rendezvous"}]}))
     res = _kust("tour", "evaluate", str(unknown))
-    assert res.returncode == 1 and "unknown_body: 'NOPE' is not a GTOC4 asteroid" in res.stdout
+    assert res.returncode == 2 and "events[0].body: expected one of the 1436 GTOC4 asteroids, got 'NOPE'" in res.stderr
+    assert "unknown.json" in res.stderr and "Traceback" not in res.stderr
     res = _kust("tour", "evaluate", str(tmp_path / "missing.json"))
     assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
     res = _kust("tour", "evaluate", str(bad / "x.json"))  # a path through a file
