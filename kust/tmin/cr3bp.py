@@ -27,6 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from . import ephemeris
+from .dynamics import ephem_eval6
 from .model import DAY, MASS_RATIO, MU_EARTH
 
 MU = MASS_RATIO
@@ -208,3 +209,60 @@ def from_inertial(rv, frame: SynodicFrame, mu=MU):
 def synodic_days(t_scaled: float) -> float:
     """Scaled CR3BP time -> days."""
     return t_scaled * TU_S / DAY
+
+
+# --- the ephemeris model (Earth, DE421 Moon and Sun point masses) ---------------------------------
+
+@nb.njit(cache=True)
+def _rhs_ephem(t, s, eph, t0, h, mu_e, mu_m, mu_s):
+    """Geocentric ICRF state (km, km/s) under the Earth, Moon and Sun point masses (with the indirect
+    terms of the accelerated geocentric frame); t in s from the table's reference epoch."""
+    out = np.empty(6)
+    out[0], out[1], out[2] = s[3], s[4], s[5]
+    r3 = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]) ** 1.5
+    ax, ay, az = -mu_e * s[0] / r3, -mu_e * s[1] / r3, -mu_e * s[2] / r3
+    for b in range(2):
+        mu = mu_m if b == 0 else mu_s
+        px, py, pz, _, _, _ = ephem_eval6(eph, b, t, t0, h)
+        dx, dy, dz = px - s[0], py - s[1], pz - s[2]
+        d3 = (dx * dx + dy * dy + dz * dz) ** 1.5
+        p3 = (px * px + py * py + pz * pz) ** 1.5
+        ax += mu * (dx / d3 - px / p3)
+        ay += mu * (dy / d3 - py / p3)
+        az += mu * (dz / d3 - pz / p3)
+    out[3], out[4], out[5] = ax, ay, az
+    return out
+
+
+@dataclass(frozen=True)
+class EphemerisPropagation:
+    """A propagation in the ephemeris model: status 0 ok, the final geocentric ICRF state (km, km/s) at
+    jd_tdb + days, dense output (callable of days from jd_tdb), and the right-hand-side evaluation count."""
+
+    status: int
+    message: str
+    jd_tdb: float
+    days: float
+    state: np.ndarray
+    n_eval: int
+    sol: object = None
+
+
+def propagate_ephemeris(rv, jd_tdb, days, rtol=1e-12, atol=1e-9, dense=False):
+    """Propagate a geocentric ICRF state (km, km/s) from the TDB Julian date ``jd_tdb`` for ``days``
+    (negative = backward) under the Earth, the DE421 Moon and the Sun (point masses), DOP853."""
+    from .model import MU_MOON, MU_SUN
+
+    lo, hi = min(jd_tdb, jd_tdb + days) - 1.0, max(jd_tdb, jd_tdb + days) + 1.0
+    j0, hd, rm, vm, rs, vs = ephemeris.table(lo, hi, 0.05)
+    eph = np.stack([np.hstack([rm, vm]), np.hstack([rs, vs])])
+    t0 = (j0 - jd_tdb) * DAY
+    sol = solve_ivp(_rhs_ephem, (0.0, days * DAY), np.asarray(rv, dtype=float), method="DOP853", rtol=rtol, atol=atol,
+                    args=(eph, t0, hd * DAY, MU_EARTH, MU_MOON, MU_SUN), dense_output=dense)
+    f = None
+    if dense:
+        s = sol.sol
+
+        def f(d, _s=s):
+            return _s(np.asarray(d) * DAY)
+    return EphemerisPropagation(int(sol.status), sol.message, float(jd_tdb), float(days), sol.y[:, -1].copy(), int(sol.nfev), f)

@@ -185,6 +185,9 @@ class ManifoldPoint:
     min_r_earth: float
     min_r_moon: float
     n_eval: int
+    model: str = "cr3bp"
+    rv_entry: np.ndarray | None = None
+    jd_entry: float = float("nan")
 
 
 def orbit_state(orbit: HaloOrbit, phase: float):
@@ -214,3 +217,32 @@ def manifold_point(orbit: HaloOrbit, phase: float, side: int, coast_days: float,
     ok = dense.status == 0
     return ManifoldPoint(0 if ok else 1, "ok" if ok else dense.message, kind, float(phase % 1.0), int(side), float(eps), x, s, dense.state,
                          float(T), float(coast_days), drift, float(r1.min()), float(r2.min()), dense.n_eval)
+
+
+def manifold_point_ephemeris(orbit: HaloOrbit, phase: float, side: int, coast_days: float, jd_arrival: float, eps: float = 1e-6,
+                             direction=None) -> ManifoldPoint:
+    """The entry state of the coast in the ephemeris model (Earth, DE421 Moon and Sun, ``cr3bp.propagate_ephemeris``):
+    the orbit state at ``phase`` offset by side eps v(phase) (as ``manifold_point``), placed in the ICRF at the
+    arrival epoch ``jd_arrival`` (TDB JD; ``cr3bp.to_inertial``), and propagated backwards for ``coast_days``.
+    Forwards in time the coast reaches that state at the arrival epoch. In this model the CR3BP orbit is not
+    periodic, and the solar and lunar-eccentricity perturbations carry the backward coast away from it even
+    where the orbit is linearly stable in the CR3BP. ``entry`` is the synodic state at the entry epoch (frame
+    of that epoch), ``rv_entry`` the geocentric ICRF state (km, km/s); the distances are in units of L."""
+    kind, _, v0 = direction if direction is not None else departure_direction(orbit)
+    x, P = orbit_state(orbit, phase)
+    v = P @ v0
+    v = v / np.linalg.norm(v)
+    s = x + side * eps * v
+    rv = C.to_inertial(s, C.frame_at(jd_arrival))
+    p = C.propagate_ephemeris(rv, jd_arrival, -coast_days, dense=True)
+    ds = np.linspace(0.0, -coast_days, 2000)
+    Y = p.sol(ds).T
+    rm, _ = C.ephemeris.moon_geocentric(jd_arrival + ds)
+    r1 = np.linalg.norm(Y[:, :3], axis=1) / C.L_KM
+    r2 = np.linalg.norm(Y[:, :3] - rm, axis=1) / C.L_KM
+    jd_e = jd_arrival - coast_days
+    syn = C.from_inertial(p.state, C.frame_at(jd_e))
+    ok = p.status == 0
+    return ManifoldPoint(0 if ok else 1, "ok" if ok else p.message, kind, float(phase % 1.0), int(side), float(eps), x, s, syn,
+                         float(coast_days * C.DAY / C.TU_S), float(coast_days), float("nan"), float(r1.min()), float(r2.min()), p.n_eval,
+                         "ephemeris", p.state.copy(), float(jd_e))

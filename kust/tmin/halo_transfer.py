@@ -59,6 +59,7 @@ TABLE3 = {
 
 EPS_STABLE = 1e-6
 EPS_CENTER = 1e-6
+MANIFOLD_MODEL = {"L1HO": "ephemeris", "L1NRHO": "cr3bp", "L2HO": "ephemeris"}
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ class HaloTransferProblem:
     phase: float | None = None  # None: chosen (choose_entry)
     side: int | None = None
     eps: float | None = None
+    model: str | None = None  # manifold coast model: "cr3bp" or "ephemeris" (None: MANIFOLD_MODEL)
     n_phases: int = 64
     n_candidates: int = 1
     rtol: float = 1e-11
@@ -179,8 +181,13 @@ def make_entry(prob: HaloTransferProblem, orbit: H.HaloOrbit, phase, side, direc
     frame = frame or C.frame_at(jd)
     d = direction or H.departure_direction(orbit)
     eps = prob.eps if prob.eps is not None else (EPS_STABLE if d[0] == "stable" else EPS_CENTER)
-    pt = H.manifold_point(orbit, phase, side, prob.coast, eps=eps, direction=d)
-    rv = C.to_inertial(pt.entry, frame)
+    model = prob.model or MANIFOLD_MODEL[prob.orbit]
+    if model == "ephemeris":
+        pt = H.manifold_point_ephemeris(orbit, phase, side, prob.coast, jd + prob.coast, eps=eps, direction=d)
+        rv = pt.rv_entry
+    else:
+        pt = H.manifold_point(orbit, phase, side, prob.coast, eps=eps, direction=d)
+        rv = C.to_inertial(pt.entry, frame)
     r, v = rv[:3], rv[3:]
     h = np.cross(r, v)
     hu = h / np.linalg.norm(h)
@@ -266,9 +273,10 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
         if not r.success:
             last = r
             continue
-        z = np.array(r.z, dtype=float)
-        z[6] = -fac * d_om / co.sc.tu
         steps = []
+        z, d_rel, ok_rel, n_rel = release_departure(lf, r.z, fac * d_om, rtol=rtol, history=steps, log=log)
+        if log:
+            log(f"  departure released: {d_rel / DAY:.3f} d [{'ok' if ok_rel else 'stopped'} after {n_rel} steps]")
         z, ok, it, nrm = S.newton(co, z, 1.0, tol=S.TOL_PATH, max_iter=25, stage="free departure", history=steps)
         if ok:
             z, ok, it2, nrm = S.newton(sh, z, 1.0, tol=1e-10, max_iter=12, stage="free departure/polish", history=steps)
@@ -281,6 +289,67 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
             return res, hist
         last = res
     return last, hist
+
+
+RELEASE_MAX_STEP = 0.06
+"""Largest change of the fixed thrust-phase duration per secant step of ``release_departure`` (fraction of
+the starting duration)."""
+
+
+def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_steps=14, log=None):
+    """From a Tmin solution z with both epochs fixed (duration ``dur_s``, arrival at t = 0) to the free-departure
+    point p_t(0) = 0 (dT_min/dt_0 = 0): a secant on p_t(0) (the unknown z[6] of the fixed-epoch problem)
+    over the duration, each point by Newton from the previous ones (secant predictor), the duration step at
+    most ``RELEASE_MAX_STEP`` of the start. Returns (z with z[6] = t(0) scaled, duration s, converged, n)."""
+    hist = history if history is not None else []
+    rp = max(rtol, S.RTOL_PATH)
+
+    def solve_at(d, zg):
+        lf = replace(leg, time_mode="fixed", t0_s=-d, tf_s=0.0)
+        co = S.Shooter(S.Problem(lf, mode=D.MODE_TMIN, rtol=rp, atol=rp))
+        zz, ok, it, nrm = S.newton(co, zg, 1.0, tol=S.TOL_PATH, max_iter=15, stage=f"release departure {d / DAY:.3f} d", history=hist)
+        return zz, ok, co
+
+    pts = [(float(dur_s), np.array(z, dtype=float))]
+    tu = S.Scaled(leg).tu
+
+    def as_free(zz, d):
+        zz = np.array(zz, dtype=float)
+        zz[6] = -d / tu
+        return zz
+
+    for frac in (0.01, 0.003):
+        d1 = dur_s * (1 - frac)
+        z1, ok, co = solve_at(d1, pts[0][1])
+        if ok:
+            break
+    if not ok:
+        return as_free(pts[0][1], dur_s), dur_s, False, 1
+    pts.append((d1, z1))
+    n = 1
+    while n < max_steps:
+        n += 1
+        (da, za), (db, zb) = pts[-2], pts[-1]
+        pa, pb = za[6], zb[6]
+        if log:
+            log(f"    release: duration {db / DAY:.3f} d, p_t(0) {pb:.3e}, T {zb[7] * co.sc.fu_n:.6f} N")
+        if abs(pb) < 1e-9 * max(1.0, abs(pts[0][1][6])) or pb == pa:
+            break
+        dn = db - pb * (db - da) / (pb - pa)
+        lim = RELEASE_MAX_STEP * dur_s
+        dn = min(max(dn, db - lim), db + lim)
+        zg = zb + (zb - za) * ((dn - db) / (db - da))
+        zn, ok, co = solve_at(dn, zg)
+        if not ok:
+            dn = 0.5 * (db + dn)
+            zn, ok, co = solve_at(dn, zb + (zb - za) * ((dn - db) / (db - da)))
+            if not ok:
+                return as_free(zb, db), db, False, n
+        pts.append((dn, zn))
+        if abs(dn - db) < 1e-6 * dur_s:
+            break
+    d, zf = pts[-1]
+    return as_free(zf, d), d, True, n
 
 
 def _leg_result(sh, z, status, message, hist, n_int):
