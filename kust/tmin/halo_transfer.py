@@ -226,7 +226,7 @@ def transfer_leg(prob: HaloTransferProblem, entry: Entry, raan_rad: float) -> S.
     the entry epoch; Moon and Sun from DE421, the Earth's J2."""
     x0 = tuple(float(v) for v in classical_to_mee(prob.r0_km, 0.0, math.radians(prob.inc0_deg), raan_rad, 0.0, 0.0)[:5])
     dL = 2 * math.pi * prob.n_rev
-    jd0 = entry.jd_tdb - 1.6 * prob.table()["thrust_days"] - 20.0
+    jd0 = entry.jd_tdb - EPH_SPAN_DAYS
     _, h, rm, vm, rs, vs = ephemeris.table(jd0, entry.jd_tdb + 2.0, 0.05)
     eph = np.stack([np.hstack([rm, vm]), np.hstack([rs, vs])])
     xf = entry.mee
@@ -238,6 +238,11 @@ def transfer_leg(prob: HaloTransferProblem, entry: Entry, raan_rad: float) -> S.
 def _prefix(hist, name):
     return [S.Step(f"{name}:{h.stage}", h.tau, h.iteration, h.residual_norm, h.residual_max, h.step, h.unknowns) for h in hist]
 
+
+EPH_SPAN_DAYS = 400.0
+"""Days before the entry epoch covered by the Moon and Sun tables of the leg: the Keplerian first stage of the OM
+homotopy may run far longer than the final leg (221 d to an L2HO entry), and beyond the table the
+interpolation would extrapolate."""
 
 FIXED_TIME_FACTORS = (0.92, 1.0, 0.85)
 """Multiples of the OM duration tried, in this order, as the fixed duration of the first Tmin stage of
@@ -292,62 +297,80 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
 
 
 RELEASE_MAX_STEP = 0.06
-"""Largest change of the fixed thrust-phase duration per secant step of ``release_departure`` (fraction of
-the starting duration)."""
+"""Largest change of the fixed thrust-phase duration per step of ``release_departure`` (fraction of the
+starting duration)."""
 
 
-def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_steps=14, log=None):
+def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_steps=24, log=None):
     """From a Tmin solution z with both epochs fixed (duration ``dur_s``, arrival at t = 0) to the free-departure
-    point p_t(0) = 0 (dT_min/dt_0 = 0): a secant on p_t(0) (the unknown z[6] of the fixed-epoch problem)
-    over the duration, each point by Newton from the previous ones (secant predictor), the duration step at
-    most ``RELEASE_MAX_STEP`` of the start. Returns (z with z[6] = t(0) scaled, duration s, converged, n)."""
+    point p_t(0) = 0 (dT_min/dt_0 = 0). The fixed-epoch family is followed in the duration, each point by
+    Newton from the previous ones (secant predictor), in the direction in which T_min decreases: a secant
+    step on p_t(0) (the unknown z[6] of the fixed-epoch problem) where it points that way, otherwise a step
+    of 1-6 % of the duration (grown on success, halved on failure), until p_t(0) changes sign; then regula
+    falsi in that bracket. Returns (z with z[6] = t(0) scaled, duration s, converged, steps)."""
     hist = history if history is not None else []
     rp = max(rtol, S.RTOL_PATH)
+    tu, fu = S.Scaled(leg).tu, S.Scaled(leg).fu_n
 
     def solve_at(d, zg):
         lf = replace(leg, time_mode="fixed", t0_s=-d, tf_s=0.0)
         co = S.Shooter(S.Problem(lf, mode=D.MODE_TMIN, rtol=rp, atol=rp))
         zz, ok, it, nrm = S.newton(co, zg, 1.0, tol=S.TOL_PATH, max_iter=15, stage=f"release departure {d / DAY:.3f} d", history=hist)
-        return zz, ok, co
-
-    pts = [(float(dur_s), np.array(z, dtype=float))]
-    tu = S.Scaled(leg).tu
+        return np.array(zz, dtype=float), ok
 
     def as_free(zz, d):
         zz = np.array(zz, dtype=float)
         zz[6] = -d / tu
         return zz
 
+    pts = [(float(dur_s), np.array(z, dtype=float))]
+    z1, ok = None, False
     for frac in (0.01, 0.003):
         d1 = dur_s * (1 - frac)
-        z1, ok, co = solve_at(d1, pts[0][1])
+        z1, ok = solve_at(d1, pts[0][1])
         if ok:
             break
     if not ok:
         return as_free(pts[0][1], dur_s), dur_s, False, 1
     pts.append((d1, z1))
+    down = 1.0 if z1[7] > pts[0][1][7] else -1.0  # the duration direction of decreasing T_min
+    step = 0.02 * dur_s
     n = 1
+    bracket = None
+    logged = 0
     while n < max_steps:
         n += 1
         (da, za), (db, zb) = pts[-2], pts[-1]
         pa, pb = za[6], zb[6]
-        if log:
-            log(f"    release: duration {db / DAY:.3f} d, p_t(0) {pb:.3e}, T {zb[7] * co.sc.fu_n:.6f} N")
-        if abs(pb) < 1e-9 * max(1.0, abs(pts[0][1][6])) or pb == pa:
-            break
-        dn = db - pb * (db - da) / (pb - pa)
-        lim = RELEASE_MAX_STEP * dur_s
-        dn = min(max(dn, db - lim), db + lim)
-        zg = zb + (zb - za) * ((dn - db) / (db - da))
-        zn, ok, co = solve_at(dn, zg)
-        if not ok:
-            dn = 0.5 * (db + dn)
-            zn, ok, co = solve_at(dn, zb + (zb - za) * ((dn - db) / (db - da)))
+        if log and len(pts) > logged:
+            logged = len(pts)
+            log(f"    release: duration {db / DAY:.3f} d, p_t(0) {pb:.3e}, T {zb[7] * fu:.6f} N")
+        if bracket is None and pa * pb <= 0.0:
+            bracket = ((da, za), (db, zb))
+        if bracket is not None:
+            (d0, z0), (d1_, z1_) = bracket
+            if abs(d1_ - d0) < 1e-5 * dur_s:
+                break
+            dn = d1_ - z1_[6] * (d1_ - d0) / (z1_[6] - z0[6])
+            zn, ok = solve_at(dn, z0 + (z1_ - z0) * ((dn - d0) / (d1_ - d0)))
             if not ok:
                 return as_free(zb, db), db, False, n
+            pts.append((dn, zn))
+            bracket = ((d0, z0), (dn, zn)) if z0[6] * zn[6] < 0 else ((dn, zn), (d1_, z1_))
+            if abs(zn[6]) < 1e-3 * abs(pts[0][1][6]) or abs(dn - pts[-2][0]) < 1e-5 * dur_s:
+                break
+            continue
+        dn = db - pb * (db - da) / (pb - pa) if pb != pa else db + down * step
+        if (dn - db) * down <= 0 or abs(dn - db) > step:
+            dn = db + down * step
+        zn, ok = solve_at(dn, zb + (zb - za) * ((dn - db) / (db - da)))
+        if not ok:
+            step *= 0.5
+            if step < 0.002 * dur_s:
+                return as_free(zb, db), db, False, n
+            continue
         pts.append((dn, zn))
-        if abs(dn - db) < 1e-6 * dur_s:
-            break
+        step = min(1.5 * step, RELEASE_MAX_STEP * dur_s)
     d, zf = pts[-1]
     return as_free(zf, d), d, True, n
 
