@@ -50,7 +50,12 @@ def register(parser):
 
     p = sub.add_parser("halo", help="minimum-thrust transfer from a 42164 km circular orbit to a halo orbit's manifold (Table 3)")
     p.add_argument("--orbit", required=True, metavar="NAME", help="L1HO, L1NRHO or L2HO")
-    p.add_argument("--candidates", type=int, default=2, help="entry states (best by the proxy first) solved, the lowest T_min kept (default 2)")
+    p.add_argument("--model", choices=("cr3bp", "ephemeris"), default=None,
+                   help="model of the manifold coast (default: ephemeris, the Earth with the DE421 Moon and the Sun)")
+    p.add_argument("--phase", type=float, default=None, help="entry phase, fraction of the period from the apolune (default: the measured choice)")
+    p.add_argument("--side", type=int, choices=(1, -1), default=None, help="side of the offset (default: the measured choice)")
+    p.add_argument("--search", action="store_true", help="rank 64 phases x 2 sides by the Edelbaum proxy and solve the best --candidates")
+    p.add_argument("--candidates", type=int, default=2, help="with --search: entry states solved, the lowest T_min kept (default 2)")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_halo)
@@ -165,7 +170,11 @@ def _halo(args) -> int:
         raise InputError(f"--orbit: expected one of {', '.join(ORBITS)}, got {args.orbit!r}")
     if args.candidates < 1:
         raise InputError(f"--candidates: expected a positive integer, got {args.candidates}")
-    res = solve_halo_transfer(HaloTransferProblem(orbit=args.orbit, n_candidates=args.candidates))
+    if args.phase is not None and not (math.isfinite(args.phase) and 0.0 <= args.phase < 1.0):
+        raise InputError(f"--phase: expected a fraction of the period in [0, 1), got {args.phase}")
+    side = args.side if args.side is not None else (1 if args.phase is not None else None)
+    res = solve_halo_transfer(HaloTransferProblem(orbit=args.orbit, n_candidates=args.candidates, model=args.model, phase=args.phase,
+                                                  side=side, search=args.search))
     if args.history:
         with open(args.history, "w") as fh:
             json.dump(res.history_dict(), fh)
@@ -181,6 +190,7 @@ def _halo(args) -> int:
         print(f"  mass ratio     {out['mu_k']:.5f}")
         print(f"  thrust phase   {out['thrust_days']:.3f} d, coast {out['coast_days']:.1f} d, total {out['total_days']:.3f} d")
         print(f"  revolutions    {out['revs']:.5f}")
-        print(f"  entry          phase {out['entry_phase']:.4f} side {out['entry_side']:+d} ({out['entry_kind']} direction), "
+        print(f"  entry          phase {out['entry_phase']:.4f} side {out['entry_side']:+d} ({out['entry_kind']} direction, "
+              f"{out['manifold_model']} coast), "
               f"initial node {out['raan0_deg']:.3f} deg")
     return 0 if out["converged"] else 1

@@ -59,7 +59,14 @@ TABLE3 = {
 
 EPS_STABLE = 1e-6
 EPS_CENTER = 1e-6
-MANIFOLD_MODEL = {"L1HO": "ephemeris", "L1NRHO": "cr3bp", "L2HO": "ephemeris"}
+MANIFOLD_MODEL = {"L1HO": "ephemeris", "L1NRHO": "ephemeris", "L2HO": "ephemeris"}
+"""Model of the manifold coast per orbit (``make_entry``): the ephemeris model (Earth, DE421 Moon, Sun) for all
+three. In the CR3BP, L1HO and L2HO are linearly stable (no stable manifold; a centre offset stays on the
+orbit), and the CR3BP entry of L1NRHO costs 1.4 % more thrust than the ephemeris one (docs/tmin_halo.md)."""
+ENTRY_CHOICE = {"L1HO": (0.25, 1), "L1NRHO": (0.28125, 1)}
+"""Entry (phase, side) per orbit, chosen by T_min itself among the proxy's best entries of the ephemeris coast
+(docs/tmin_halo.md lists the candidates solved); the side does not matter there (the coast's departure
+from the orbit is driven by the model, not by the 1e-6 offset). ``search`` ranks all of them by the proxy instead."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +86,7 @@ class HaloTransferProblem:
     model: str | None = None  # manifold coast model: "cr3bp" or "ephemeris" (None: MANIFOLD_MODEL)
     n_phases: int = 64
     n_candidates: int = 1
+    search: bool = False  # True: rank phases x sides by the proxy (choose_entry); False: ENTRY_CHOICE where given
     rtol: float = 1e-11
 
     def table(self):
@@ -141,6 +149,7 @@ class HaloTransferResult:
             "entry_phase": self.entry.point.phase if self.entry else None,
             "entry_side": self.entry.point.side if self.entry else None,
             "entry_kind": self.entry.point.kind if self.entry else None,
+            "manifold_model": self.entry.point.model if self.entry else None,
             "entry_a_km": self.entry.a_km if self.entry else None,
             "entry_inc_deg": self.entry.inc_deg if self.entry else None,
             "raan0_deg": self.raan_deg if math.isfinite(self.raan_deg) else None,
@@ -207,8 +216,11 @@ def choose_entry(prob: HaloTransferProblem, orbit: H.HaloOrbit):
     jd = entry_epoch_jd(prob)
     frame = C.frame_at(jd)
     d = H.departure_direction(orbit)
-    phases = [prob.phase] if prob.phase is not None else list(np.arange(prob.n_phases) / prob.n_phases)
-    sides = [prob.side] if prob.side is not None else [1, -1]
+    phase, side = prob.phase, prob.side
+    if phase is None and not prob.search and prob.orbit in ENTRY_CHOICE and (prob.model or MANIFOLD_MODEL[prob.orbit]) == MANIFOLD_MODEL[prob.orbit]:
+        phase, side = ENTRY_CHOICE[prob.orbit]
+    phases = [phase] if phase is not None else list(np.arange(prob.n_phases) / prob.n_phases)
+    sides = [side] if side is not None else [1, -1]
     out = []
     for ph in phases:
         for sd in sides:
@@ -315,7 +327,7 @@ def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_st
     def solve_at(d, zg):
         lf = replace(leg, time_mode="fixed", t0_s=-d, tf_s=0.0)
         co = S.Shooter(S.Problem(lf, mode=D.MODE_TMIN, rtol=rp, atol=rp))
-        zz, ok, it, nrm = S.newton(co, zg, 1.0, tol=S.TOL_PATH, max_iter=15, stage=f"release departure {d / DAY:.3f} d", history=hist)
+        zz, ok, it, nrm = S.newton(co, zg, 1.0, tol=S.TOL_PATH, max_iter=25, stage=f"release departure {d / DAY:.3f} d", history=hist)
         return np.array(zz, dtype=float), ok
 
     def as_free(zz, d):
@@ -325,7 +337,7 @@ def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_st
 
     pts = [(float(dur_s), np.array(z, dtype=float))]
     z1, ok = None, False
-    for frac in (0.01, 0.003):
+    for frac in (0.005, 0.0015, 0.0005):
         d1 = dur_s * (1 - frac)
         z1, ok = solve_at(d1, pts[0][1])
         if ok:
@@ -334,7 +346,7 @@ def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_st
         return as_free(pts[0][1], dur_s), dur_s, False, 1
     pts.append((d1, z1))
     down = 1.0 if z1[7] > pts[0][1][7] else -1.0  # the duration direction of decreasing T_min
-    step = 0.02 * dur_s
+    step = 0.01 * dur_s
     n = 1
     bracket = None
     logged = 0

@@ -98,6 +98,40 @@ def test_stable_manifold_approaches_the_orbit_forwards(orbits):
     assert np.linalg.norm(fw - x) < 2 * eps
 
 
+def test_ephemeris_coast_leaves_a_cr3bp_stable_orbit_and_returns_to_it(orbits):
+    """L1HO is linearly stable in the CR3BP (a centre offset stays on the orbit), but in the ephemeris model
+    (DE421 Moon, Sun) its backward coast of 96.3 d leaves the Moon's vicinity; forwards it reaches the orbit
+    state at the arrival epoch."""
+    from kust.tmin import halo_transfer as HT
+
+    o = orbits["L1HO"]
+    d = H.departure_direction(o)
+    assert d[0] == "center"
+    m = H.manifold_point(o, 0.25, +1, 96.3, eps=1e-6, direction=d)
+    x, _ = H.orbit_state(o, 0.25)
+    assert np.linalg.norm(m.entry[:3] - x[:3]) < 0.05  # CR3BP: still near the orbit after 96.3 d back
+    jd = HT.epoch_jd(HT.ARRIVAL_UTC, "tdb")
+    e = H.manifold_point_ephemeris(o, 0.25, +1, 96.3, jd, eps=1e-6, direction=d)
+    assert e.status == 0 and e.model == "ephemeris" and e.jd_entry == pytest.approx(jd - 96.3)
+    assert np.linalg.norm(e.entry[:3] - x[:3]) > 0.5  # ephemeris model: far from the orbit (synodic units)
+    assert e.min_r_earth * C.L_KM > 5e4
+    fw = C.propagate_ephemeris(e.rv_entry, e.jd_entry, 96.3)
+    target = C.to_inertial(e.start, C.frame_at(jd))
+    assert np.linalg.norm(fw.state[:3] - target[:3]) < 1.0 and np.linalg.norm(fw.state[3:] - target[3:]) < 1e-5
+    # the ephemeris model keeps the CR3BP-like energy of a short arc: a day forwards matches the CR3BP to < 1 %
+    p1 = C.propagate_ephemeris(target, jd, 0.5)
+    s1 = C.from_inertial(p1.state, C.frame_at(jd + 0.5))
+    c1 = C.propagate(e.start, 0.5 * C.DAY / C.TU_S).state
+    assert np.linalg.norm(s1[:3] - c1[:3]) < 1e-2
+
+
+def test_cli_bad_phase_is_one_line_exit_2():
+    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "halo", "--orbit", "L1HO", "--phase", "1.5"], capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 2
+    assert len(out.stderr.strip().splitlines()) == 1 and "--phase" in out.stderr
+
+
 def test_cli_bad_orbit_is_one_line_exit_2():
     out = subprocess.run([sys.executable, "-m", "kust", "tmin", "halo", "--orbit", "L3HO"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
@@ -114,7 +148,7 @@ def test_short_tmin_leg_to_a_manifold_point():
     from kust.tmin import halo_transfer as HT
     from kust.tmin import solver as S
 
-    prob = HT.HaloTransferProblem(orbit="L1NRHO", revs=4.0, r0_km=150000.0, phase=0.3125, side=1)
+    prob = HT.HaloTransferProblem(orbit="L1NRHO", revs=4.0, r0_km=150000.0, phase=0.3125, side=1, model="cr3bp")
     o = H.halo("L1NRHO")
     (e,) = HT.choose_entry(prob, o)
     assert e.point.kind == "stable" and e.a_km == pytest.approx(2.02e5, rel=0.02)
