@@ -170,17 +170,33 @@ def test_short_tmin_leg_to_a_manifold_point():
     assert np.linalg.norm(rf - e.rv[:3]) < 1e-3 and np.linalg.norm(vf - e.rv[3:]) < 1e-8
 
 
-@pytest.mark.slow
-def test_table3_l1nrho_row_through_the_cli():
-    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "halo", "--orbit", "L1NRHO", "--json"], capture_output=True, text=True,
+def _cli_row(name):
+    out = subprocess.run([sys.executable, "-m", "kust", "tmin", "halo", "--orbit", name, "--json"], capture_output=True, text=True,
                          timeout=900)
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
-    assert d["converged"]
+    assert d["converged"] and d["manifold_model"] == "ephemeris"
+    assert d["mu_k"] == pytest.approx(1 - d["thrust_N"] * d["thrust_days"] * 86400 / (1770 * 9.80665 * 1125.0), rel=1e-9)
+    return d
+
+
+@pytest.mark.slow
+def test_table3_l1nrho_row_through_the_cli():
+    d = _cli_row("L1NRHO")
     assert d["revs"] == pytest.approx(36.325873, abs=1e-9)
     assert d["total_days"] == pytest.approx(d["thrust_days"] + 103.8)
-    assert d["mu_k"] == pytest.approx(1 - d["thrust_N"] * d["thrust_days"] * 86400 / (1770 * 9.80665 * 1125.0), rel=1e-9)
-    # Table 3: 0.2688 N, mu_k 0.88744, 94.814 d (the gaps are explained in docs/tmin_halo.md)
-    assert d["thrust_N"] == pytest.approx(0.2688, rel=0.03)
-    assert d["mu_k"] == pytest.approx(0.88744, rel=0.015)
-    assert d["thrust_days"] == pytest.approx(94.814, rel=0.1)
+    # Table 3: 0.2688 N, mu_k 0.88744, 94.814 d; measured 0.26654 N, 0.88435, 98.06 d (docs/tmin_halo.md)
+    assert d["thrust_N"] == pytest.approx(0.2688, rel=0.01)
+    assert d["mu_k"] == pytest.approx(0.88744, rel=0.01)
+    assert d["thrust_days"] == pytest.approx(94.814, rel=0.05)
+
+
+@pytest.mark.slow
+def test_table3_l1ho_row_through_the_cli():
+    d = _cli_row("L1HO")
+    assert d["revs"] == pytest.approx(36.25603, abs=1e-9)
+    assert d["total_days"] == pytest.approx(d["thrust_days"] + 96.3)
+    # Table 3: 0.2678 N, mu_k 0.89066, 92.091 d; measured 0.27357 N, 0.8569, 118.2 d (the gap: docs/tmin_halo.md)
+    assert d["thrust_N"] == pytest.approx(0.2678, rel=0.03)
+    assert d["mu_k"] == pytest.approx(0.89066, rel=0.05)
+    assert d["thrust_days"] == pytest.approx(92.091, rel=0.3)
