@@ -256,6 +256,10 @@ EPH_SPAN_DAYS = 400.0
 homotopy may run far longer than the final leg (221 d to an L2HO entry), and beyond the table the
 interpolation would extrapolate."""
 
+FREE_NEWTON_FIRST_ITER = 8
+"""Newton iterations on the free-departure problem straight from the fixed-duration solution before
+``release_departure`` is used instead."""
+
 FIXED_TIME_FACTORS = (0.92, 1.0, 0.85)
 """Multiples of the OM duration tried, in this order, as the fixed duration of the first Tmin stage of
 ``solve_leg`` (the first that converges is used)."""
@@ -267,9 +271,11 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
     2. Tmin with both epochs fixed, the duration a multiple of D_OM (``FIXED_TIME_FACTORS``): from the
        OM costates the residual homotopy converges there, where the free-departure homotopy folds
        (at 36 revolutions to an eccentric, inclined entry orbit it stalls at tau ~ 0.9);
-    3. Newton on the free-departure problem (p_t(0) = 0, t(0) unknown) from that solution (p_t(0) is
-       small there: T_min(t_0) is flat), at the path tolerance, then polished at ``rtol``.
-    Returns (LegResult, history)."""
+    3. Newton on the free-departure problem (p_t(0) = 0, t(0) unknown) from that solution, at most
+       ``FREE_NEWTON_FIRST_ITER`` iterations (it converges where T_min(t_0) is flat: L1HO);
+    4. otherwise ``release_departure`` (the fixed-epoch family followed in the duration to p_t(0) = 0:
+       L1NRHO, 106.7 -> 98.1 d) and Newton on the free-departure problem from there;
+    then polished at ``rtol``. Returns (LegResult, history)."""
     hist = []
     sh_om, z_om, conv, msg, n = S.solve_om(leg, 1.0, history=hist, rtol=rtol)
     if not np.all(np.isfinite(z_om)):
@@ -291,10 +297,15 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
             last = r
             continue
         steps = []
-        z, d_rel, ok_rel, n_rel = release_departure(lf, r.z, fac * d_om, rtol=rtol, history=steps, log=log)
-        if log:
-            log(f"  departure released: {d_rel / DAY:.3f} d [{'ok' if ok_rel else 'stopped'} after {n_rel} steps]")
-        z, ok, it, nrm = S.newton(co, z, 1.0, tol=S.TOL_PATH, max_iter=25, stage="free departure", history=steps)
+        z = np.array(r.z, dtype=float)
+        z[6] = -fac * d_om / co.sc.tu
+        z, ok, it, nrm = S.newton(co, z, 1.0, tol=S.TOL_PATH, max_iter=FREE_NEWTON_FIRST_ITER, stage="free departure", history=steps)
+        if not ok:
+            # T_min(t_0) is not flat enough there: follow the fixed-epoch family to p_t(0) = 0 first
+            z, d_rel, ok_rel, n_rel = release_departure(lf, r.z, fac * d_om, rtol=rtol, history=steps, log=log)
+            if log:
+                log(f"  departure released: {d_rel / DAY:.3f} d [{'ok' if ok_rel else 'stopped'} after {n_rel} steps]")
+            z, ok, it, nrm = S.newton(co, z, 1.0, tol=S.TOL_PATH, max_iter=25, stage="free departure", history=steps)
         if ok:
             z, ok, it2, nrm = S.newton(sh, z, 1.0, tol=1e-10, max_iter=12, stage="free departure/polish", history=steps)
         hist += steps
