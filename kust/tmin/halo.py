@@ -14,8 +14,9 @@ propagated backwards in time lies on the stable manifold and approaches the orbi
 Where every multiplier lies on the unit circle (L1HO and L2HO: "maximum Floquet multiplier 1",
 orbitally stable) there is no stable manifold in the CR3BP; ``departure_direction`` then falls back to
 the eigenvector of the non-trivial multiplier pair with the largest rotation (the fastest neighbouring
-motion), and a nearby trajectory leaves the orbit's vicinity only at a finite offset (the module
-``halo_transfer`` documents the choice).
+motion); a nearby trajectory then stays near the orbit. ``manifold_point_ephemeris`` runs the same backward
+coast in the ephemeris model (Earth, DE421 Moon, Sun), where the CR3BP orbit is not periodic and the coast
+leaves it (the module ``halo_transfer`` documents the choice).
 """
 
 from __future__ import annotations

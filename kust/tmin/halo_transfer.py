@@ -8,20 +8,20 @@ free departure time, arrival at the entry epoch fixed; the geocentric Tmin machi
 with the Moon and Sun (DE421) and the Earth's J2, as on the geocentric leg of ``lunar``).
 
 Model and choices (the paper states none of them):
-- manifold: CR3BP (``halo``), the orbit's stable eigenvector where it has one (L1NRHO), offset
-  ``eps`` = 1e-6 (scaled, position-velocity norm) at a phase of the orbit, propagated backwards for
-  Delta t_c; the linearly stable orbits (L1HO, L2HO: every Floquet multiplier on the unit circle) have no
-  stable manifold, so there the "manifold" is the center direction of the fastest rotating multiplier
-  pair at a finite offset ``eps_center`` (see ``ORBIT_DATA``): nearby trajectories stay near the orbit;
-- the entry state is the backward-propagated CR3BP state put into the ephemeris model's inertial frame
-  at the entry epoch t_arr - Delta t_c (``cr3bp.to_inertial``, pulsating-rotating frame of the DE421
-  Moon): the coast itself is not re-integrated in the ephemeris model;
+- manifold coast (``MANIFOLD_MODEL``): by default in the ephemeris model (Earth, DE421 Moon, Sun;
+  ``halo.manifold_point_ephemeris``): the orbit state at a phase, offset by ``eps`` = 1e-6 (scaled,
+  position-velocity norm) along the departure direction, placed in the ICRF at the arrival epoch and
+  propagated backwards for Delta t_c. There the CR3BP orbit is not periodic and the coast leaves it, also for
+  L1HO and L2HO, which are linearly stable in the CR3BP (every Floquet multiplier on the unit circle: no
+  stable manifold there). With ``model="cr3bp"``: the CR3BP stable manifold (L1NRHO) or centre direction
+  (``halo.departure_direction``), the entry put into the ICRF at the entry epoch (``cr3bp.to_inertial``);
 - initial orbit's node: the paper does not give it; ``raan_deg=None`` takes the node whose plane is
   closest to the entry state's osculating plane (the smallest plane change for the given inclination);
 - initial mass: Table 3 omits it; T, Delta t_m and mu_k of its Tmin rows imply m0 = T Delta t_m /
   (c (1 - mu_k)) = 1122.7, 1127.0, 1126.4 kg; the default ``M0_KG`` = 1125 kg is their mean (the
   dynamics fix T/m0; mu_k does not depend on m0);
-- entry phase and side: ``choose_entry`` scans phases of the orbit and both sides and ranks the entry
+- entry phase and side: ``ENTRY_CHOICE`` (chosen by T_min among the proxy's best entries); with ``search``,
+  ``choose_entry`` scans phases of the orbit and both sides and ranks the entry
   states by the Edelbaum velocity change from the initial circular orbit to a circular orbit of the
   entry state's semi-major axis across the plane change (a proxy of the minimum thrust at fixed
   range, T ~ m0 dv / Delta t); the Tmin problem is then solved for the best ``n_candidates`` of them and
@@ -39,6 +39,7 @@ from . import cr3bp as C
 from . import dynamics as D
 from . import ephemeris
 from . import halo as H
+from .. import shooting as SH
 from . import solver as S
 from .equinoctial import cartesian_to_mee, classical_to_mee
 from .model import DAY, G0, J2_EARTH, MU_EARTH, MU_MOON, MU_SUN, R_EARTH
@@ -63,9 +64,10 @@ MANIFOLD_MODEL = {"L1HO": "ephemeris", "L1NRHO": "ephemeris", "L2HO": "ephemeris
 """Model of the manifold coast per orbit (``make_entry``): the ephemeris model (Earth, DE421 Moon, Sun) for all
 three. In the CR3BP, L1HO and L2HO are linearly stable (no stable manifold; a centre offset stays on the
 orbit), and the CR3BP entry of L1NRHO costs 1.4 % more thrust than the ephemeris one (docs/tmin_halo.md)."""
-ENTRY_CHOICE = {"L1HO": (0.25, 1), "L1NRHO": (0.28125, 1)}
+ENTRY_CHOICE = {"L1HO": (0.25, 1), "L1NRHO": (0.28125, 1), "L2HO": (0.0, 1)}
 """Entry (phase, side) per orbit, chosen by T_min itself among the proxy's best entries of the ephemeris coast
-(docs/tmin_halo.md lists the candidates solved); the side does not matter there (the coast's departure
+(docs/tmin_halo.md lists the candidates solved; L2HO: the entry tried most, whose leg does not converge);
+the side does not matter there (the coast's departure
 from the orbit is driven by the model, not by the 1e-6 offset). ``search`` ranks all of them by the proxy instead."""
 
 
@@ -278,7 +280,9 @@ def solve_leg(leg: S.LegSpec, rtol=1e-11, log=None):
     then polished at ``rtol``. Returns (LegResult, history)."""
     hist = []
     sh_om, z_om, conv, msg, n = S.solve_om(leg, 1.0, history=hist, rtol=rtol)
-    if not np.all(np.isfinite(z_om)):
+    if not conv or not np.all(np.isfinite(z_om)):
+        if log:
+            log(f"  OM: {msg}")
         return None, hist
     d_om = -float(z_om[6]) * sh_om.sc.tu
     if log:
@@ -398,6 +402,78 @@ def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_st
     return as_free(zf, d), d, True, n
 
 
+KEPLER_ROUTE_DAYS = 95.0
+"""Duration (d) at which ``solve_leg_kepler_first`` turns the perturbations on: a waypoint of the continuation
+(the release then finds the free-departure duration itself); it is near the paper's thrust-phase durations,
+where the fixed-epoch OM of the L2HO leg converges with the perturbations on (82 and 88 d) and the
+Keplerian duration (158 d) is far from it."""
+
+
+def solve_leg_kepler_first(leg: S.LegSpec, rtol=1e-11, log=None, route_days=KEPLER_ROUTE_DAYS):
+    """T_min of the leg by a route that keeps the perturbations off until the duration is right (used where
+    ``solve_leg`` fails, e.g. to the L2HO entry beyond the Moon, where the OM continuation in the
+    perturbations folds at tau = 0.04 from the Keplerian free-departure solution):
+    1. OM with the perturbations off, departure free: its duration D_K;
+    2. Tmin with the perturbations off, both epochs fixed at 0.92 D_K;
+    3. the fixed-epoch Tmin family in the duration to ``route_days`` (perturbations off, ``continue_family``);
+    4. the perturbations on (residual continuation in their scale, 0 -> 1) at that duration;
+    5. ``release_departure`` and Newton on the free-departure problem.
+    Returns (LegResult or None, history)."""
+    from .solve import continue_family
+
+    hist = []
+    sh0, z0, conv, msg, n = S.solve_om(leg, 0.0, history=hist, rtol=rtol)
+    if not conv:
+        return None, hist
+    tu = sh0.sc.tu
+    d_k = -float(z0[6]) * tu / DAY
+    if log:
+        log(f"  Keplerian OM: duration {d_k:.3f} d")
+
+    def fixed(d):
+        return replace(leg, time_mode="fixed", t0_s=-d * DAY, tf_s=0.0)
+
+    d1 = 0.92 * d_k
+    r0 = S.solve_tmin(fixed(d1), sp=0.0, rtol=rtol)
+    hist += _prefix(r0.history, f"keplerian fixed {d1:.3f} d")
+    if log:
+        log(f"  Keplerian Tmin at {d1:.3f} d: {r0.thrust_n:.6f} N [{r0.message}]")
+    if not r0.success:
+        return None, hist
+    steps = []
+    z, ok, n, msg = continue_family(fixed, d1, route_days, np.array(r0.z), mode=D.MODE_TMIN, sp=0.0, stage="keplerian duration",
+                                    history=steps)
+    hist += steps
+    if log:
+        log(f"  Keplerian Tmin family to {route_days:.3f} d: {msg}")
+    if not ok:
+        return None, hist
+    lf = fixed(route_days)
+    rp = max(rtol, S.RTOL_PATH)
+    co = S.Shooter(S.Problem(lf, mode=D.MODE_TMIN, rtol=rp, atol=rp))
+    shf = S.Shooter(S.Problem(lf, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
+    steps = []
+    r = SH.continuation(co, z, 0.0, 1.0, stage="tmin/perturbations", history=steps, polish=shf)
+    hist += steps
+    if log:
+        log(f"  Tmin at {route_days:.3f} d, perturbations on: {r.x[7] * co.sc.fu_n:.6f} N [{r.message}]")
+    if not r.success:
+        return None, hist
+    steps = []
+    z, d_rel, ok_rel, n_rel = release_departure(lf, r.x, route_days * DAY, rtol=rtol, history=steps, log=log)
+    if log:
+        log(f"  departure released: {d_rel / DAY:.3f} d [{'ok' if ok_rel else 'stopped'} after {n_rel} steps]")
+    cf = S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=rp, atol=rp))
+    sh = S.Shooter(S.Problem(leg, mode=D.MODE_TMIN, rtol=rtol, atol=rtol))
+    z, ok, it, nrm = S.newton(cf, z, 1.0, tol=S.TOL_PATH, max_iter=25, stage="free departure", history=steps)
+    if ok:
+        z, ok, it2, nrm = S.newton(sh, z, 1.0, tol=1e-10, max_iter=12, stage="free departure/polish", history=steps)
+    hist += steps
+    res = _leg_result(sh, z, 0 if ok else 4, "converged (Keplerian-first route)" if ok else f"free departure: Newton stopped at |f| = {nrm:.3g}",
+                      hist, co.n_integrations + shf.n_integrations + cf.n_integrations + r0.n_integrations + sh0.n_integrations)
+    return res, hist
+
+
 def _leg_result(sh, z, status, message, hist, n_int):
     """A LegResult of the free-departure leg from its unknowns z (scaled)."""
     sc = sh.sc
@@ -430,7 +506,15 @@ def solve_halo_transfer(prob: HaloTransferProblem, log=None) -> HaloTransferResu
         if log:
             log(f"{prob.orbit}: entry phase {e.point.phase:.4f} side {e.point.side:+d} (a {e.a_km:.0f} km, i {e.inc_deg:.2f} deg, "
                 f"proxy dv {e.proxy_dv_kms:.4f} km/s), initial node {math.degrees(raan):.3f} deg")
-        r, h = solve_leg(transfer_leg(prob, e, raan), rtol=prob.rtol, log=log)
+        leg = transfer_leg(prob, e, raan)
+        r, h = solve_leg(leg, rtol=prob.rtol, log=log)
+        if r is None or not r.success:
+            if log:
+                log("  the direct route failed: Keplerian-first route")
+            r2, h2 = solve_leg_kepler_first(leg, rtol=prob.rtol, log=log)
+            h = list(h) + _prefix(h2, "keplerian-first")
+            if r2 is not None:
+                r = r2
         hist += _prefix(h, f"phase {e.point.phase:.4f} side {e.point.side:+d}")
         ok = r is not None and r.success
         tried.append({"phase": e.point.phase, "side": e.point.side, "proxy_dv_kms": e.proxy_dv_kms, "thrust_N": r.thrust_n if ok else None,
