@@ -89,6 +89,7 @@ class HaloTransferProblem:
     n_phases: int = 64
     n_candidates: int = 1
     search: bool = False  # True: rank phases x sides by the proxy (choose_entry); False: ENTRY_CHOICE where given
+    kepler_first: bool = False  # try solve_leg_kepler_first where solve_leg fails (L2HO: ~20 min, and it does not converge either)
     rtol: float = 1e-11
 
     def table(self):
@@ -508,7 +509,7 @@ def solve_halo_transfer(prob: HaloTransferProblem, log=None) -> HaloTransferResu
                 f"proxy dv {e.proxy_dv_kms:.4f} km/s), initial node {math.degrees(raan):.3f} deg")
         leg = transfer_leg(prob, e, raan)
         r, h = solve_leg(leg, rtol=prob.rtol, log=log)
-        if r is None or not r.success:
+        if (r is None or not r.success) and prob.kepler_first:
             if log:
                 log("  the direct route failed: Keplerian-first route")
             r2, h2 = solve_leg_kepler_first(leg, rtol=prob.rtol, log=log)
