@@ -55,8 +55,6 @@ def register(parser):
     p.add_argument("--phase", type=float, default=None, help="entry phase, fraction of the period from the apolune (default: the measured choice)")
     p.add_argument("--side", type=int, choices=(1, -1), default=None, help="side of the offset (default: the measured choice)")
     p.add_argument("--search", action="store_true", help="rank 64 phases x 2 sides by the Edelbaum proxy and solve the best --candidates")
-    p.add_argument("--kepler-first", action="store_true",
-                   help="where the direct route fails, try the Keplerian-first route (slow: ~20 min to an L2HO entry)")
     p.add_argument("--candidates", type=int, default=2, help="with --search: entry states solved, the lowest T_min kept (default 2)")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -176,7 +174,7 @@ def _halo(args) -> int:
         raise InputError(f"--phase: expected a fraction of the period in [0, 1), got {args.phase}")
     side = args.side if args.side is not None else (1 if args.phase is not None else None)
     res = solve_halo_transfer(HaloTransferProblem(orbit=args.orbit, n_candidates=args.candidates, model=args.model, phase=args.phase,
-                                                  side=side, search=args.search, kepler_first=args.kepler_first))
+                                                  side=side, search=args.search))
     if args.history:
         with open(args.history, "w") as fh:
             json.dump(res.history_dict(), fh)

@@ -89,7 +89,7 @@ class HaloTransferProblem:
     n_phases: int = 64
     n_candidates: int = 1
     search: bool = False  # True: rank phases x sides by the proxy (choose_entry); False: ENTRY_CHOICE where given
-    kepler_first: bool = False  # try solve_leg_kepler_first where solve_leg fails (L2HO: ~20 min, and it does not converge either)
+    kepler_first: bool = True  # try solve_leg_kepler_first where solve_leg fails (L2HO)
     rtol: float = 1e-11
 
     def table(self):
@@ -403,11 +403,12 @@ def release_departure(leg: S.LegSpec, z, dur_s, rtol=1e-11, history=None, max_st
     return as_free(zf, d), d, True, n
 
 
-KEPLER_ROUTE_DAYS = 95.0
+KEPLER_ROUTE_DAYS = 120.0
 """Duration (d) at which ``solve_leg_kepler_first`` turns the perturbations on: a waypoint of the continuation
-(the release then finds the free-departure duration itself); it is near the paper's thrust-phase durations,
-where the fixed-epoch OM of the L2HO leg converges with the perturbations on (82 and 88 d) and the
-Keplerian duration (158 d) is far from it."""
+(the release then finds the free-departure duration itself). Measured on the L2HO leg (Keplerian OM duration
+158 d): at 120 d the perturbations go on with T_min almost unchanged (0.27296 -> 0.27292 N) and the free
+departure is 0.4 d away; at 95 d they raise T_min from 0.29291 to 0.33452 N and the fixed-epoch family
+folds 0.3 d further on."""
 
 
 def solve_leg_kepler_first(leg: S.LegSpec, rtol=1e-11, log=None, route_days=KEPLER_ROUTE_DAYS):

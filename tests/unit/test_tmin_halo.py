@@ -200,3 +200,14 @@ def test_table3_l1ho_row_through_the_cli():
     assert d["thrust_N"] == pytest.approx(0.2678, rel=0.03)
     assert d["mu_k"] == pytest.approx(0.89066, rel=0.05)
     assert d["thrust_days"] == pytest.approx(92.091, rel=0.3)
+
+
+@pytest.mark.slow
+def test_table3_l2ho_row_through_the_cli():
+    d = _cli_row("L2HO")
+    assert d["revs"] == pytest.approx(35.79731, abs=1e-9)
+    assert d["total_days"] == pytest.approx(d["thrust_days"] + 21.3)
+    # Table 3: 0.2711 N, mu_k 0.88753, 93.877 d; measured 0.27292 N, 0.8553, 119.8 d by the Keplerian-first route
+    assert d["thrust_N"] == pytest.approx(0.2711, rel=0.02)
+    assert d["mu_k"] == pytest.approx(0.88753, rel=0.05)
+    assert d["thrust_days"] == pytest.approx(93.877, rel=0.35)
