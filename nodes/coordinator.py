@@ -232,6 +232,10 @@ class Coordinator:
                 raise ValueError(f"candidate body {t.body!r} is not a body of task {msg.task_id}")
             M.LaunchCandidate(header=self._check_header, **t.as_dict())  # validates ranges, finiteness, arrival > launch
             cands.append(t)
+        if spec is not None:  # on the task's grid, and a sample of its pairs re-solved here
+            problems = screening.check_result(spec.params, cands)
+            if problems:
+                raise ValueError("; ".join(problems[:3]) + (f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""))
         return cands, n_problems
 
     def on_failure(self, sample) -> None:

@@ -192,7 +192,7 @@ def verify(rec: Recording) -> Verification:
             if msg.task_id in accepted:
                 duplicates[msg.task_id].append(e)
                 continue
-            ok, why = _result_data_ok(msg, screening) if shoot_cfg is None else _shoot_data_ok(msg, expected_tasks, shoot_valid)
+            ok, why = _result_data_ok(msg, screening, tries[0].params) if shoot_cfg is None else _shoot_data_ok(msg, expected_tasks, shoot_valid)
             if not ok:
                 v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): counted as a failure")
                 if holder.get(msg.task_id) == (msg.worker_id, msg.attempt) and state.get(msg.task_id) == "assigned":
@@ -366,14 +366,18 @@ def _verify_shoot(rec, v, order, accepted, valid, expected_tasks, finished_entri
                 v.differ(f"RunFinished.summary.{name} is {fin.summary.get(name)!r}, re-derived {want!r} (the best validated solution)")
 
 
-def _result_data_ok(msg, screening) -> tuple:
+def _result_data_ok(msg, screening, params) -> tuple:
+    """A screening result as the coordinator accepts it: well formed, on its task's grid, and the same
+    deterministic sample of pairs re-solved (kust.tour.screening.check_result)."""
     try:
         cands = msg.data["candidates"]
         int(msg.data["n_problems"])
-        for c in cands:
-            screening.Transfer.from_dict(c)
+        transfers = [screening.Transfer.from_dict(c) for c in cands]
+        problems = screening.check_result(params, transfers)
     except Exception as exc:
         return False, f"{type(exc).__name__}: {exc}"
+    if problems:
+        return False, "; ".join(problems[:3])
     return True, ""
 
 

@@ -285,6 +285,53 @@ def screen(params: dict) -> ScreenResult:
     return ScreenResult(tuple(out), n, int(ok.sum()))
 
 
+SAMPLE_PAIRS = 3
+"""(body, launch epoch) pairs of each task that a coordinator re-solves to check a worker's result."""
+
+
+def check_result(params: dict, transfers, sample: int = SAMPLE_PAIRS) -> list:
+    """Problems of a screening result (``transfers``) against its task's ``params``, as one-line strings
+    (empty: accepted). Checked: every transfer's body is one of the task's, its launch epoch one of the task's
+    grid, its time of flight one of the task's, |v_inf| within the bound, each (body, launch) at most once;
+    then ``sample`` (body, launch) pairs of the task, chosen deterministically from the task itself, are
+    screened again here and must give exactly what the result says for them (the transfer, or none): a
+    fabricated, altered or withheld entry of a sampled pair is caught, so a result cannot be forged without
+    risking detection, and ``kust replay --verify`` re-checks the same pairs."""
+    names, first, step, n_launch, tofs, vmax, i0 = _check_params(params)
+    bodies = set(names)
+    launches = launch_epochs(first, step, n_launch, i0)
+    launch_set = set(launches.tolist())
+    problems = []
+    seen = {}
+    for t in transfers:
+        if t.body not in bodies:
+            problems.append(f"transfer to {t.body}: not a body of the task")
+        if t.launch_mjd not in launch_set:
+            problems.append(f"transfer to {t.body}: launch MJD {t.launch_mjd} is not an epoch of the task")
+        if not t.vinf_norm_kms <= vmax + 1e-12:
+            problems.append(f"transfer to {t.body}: |v_inf| {t.vinf_norm_kms} above {vmax} km/s")
+        if not any(abs(t.tof_days - x) < 1e-9 for x in tofs):
+            problems.append(f"transfer to {t.body}: time of flight {t.tof_days} d is not one of the task's")
+        if (t.body, t.launch_mjd) in seen:
+            problems.append(f"transfer to {t.body} at {t.launch_mjd}: listed twice")
+        seen[(t.body, t.launch_mjd)] = t
+    if problems or not names or not n_launch or sample <= 0:
+        return problems
+    seed = int(hashlib.sha256(json.dumps([names, first, step, n_launch, i0], sort_keys=True).encode()).hexdigest()[:12], 16)
+    rng = np.random.default_rng(seed)
+    for k in rng.choice(len(names) * n_launch, size=min(sample, len(names) * n_launch), replace=False):
+        ib, il = divmod(int(k), n_launch)
+        redo = screen({**params, "bodies": [names[ib]], "launch_first_mjd": first, "n_launch": 1, "launch_index0": i0 + il})
+        want = redo.candidates[0] if redo.candidates else None
+        got = seen.get((names[ib], float(launches[il])))
+        if (want is None) != (got is None) or (want is not None and (
+                abs(want.tof_days - got.tof_days) > 1e-9 or max(abs(a - b) for a, b in zip(want.vinf_kms, got.vinf_kms)) > 1e-9)):
+            problems.append(f"re-solved {names[ib]} at launch MJD {float(launches[il])}: expected "
+                            f"{'no transfer' if want is None else f'tof {want.tof_days} d, |v_inf| {want.vinf_norm_kms:.9f} km/s'}, "
+                            f"the result says {'none' if got is None else f'tof {got.tof_days} d, |v_inf| {got.vinf_norm_kms:.9f} km/s'}")
+    return problems
+
+
 # ------------------------------------------------------------------------------------------ merging
 def _sort_key(t: Transfer):
     return (t.body, t.launch_mjd, t.tof_days, t.vinf_norm_kms, t.vinf_kms)

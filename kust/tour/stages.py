@@ -164,24 +164,7 @@ class Screen:
 
     @staticmethod
     def check_result(task: ScreenTask, result: StageResult) -> list:
-        p = task.params
-        problems = _check_ids(task, result)
-        bodies = set(p["bodies"])
-        launches = set(screening.launch_epochs(p["launch_first_mjd"], p["launch_step_days"], p["n_launch"], p.get("launch_index0", 0)).tolist())
-        seen = set()
-        for t in result.items:
-            if t.body not in bodies:
-                problems.append(f"transfer to {t.body}: not a body of the task")
-            if t.launch_mjd not in launches:
-                problems.append(f"transfer to {t.body}: launch MJD {t.launch_mjd} is not an epoch of the task")
-            if not t.vinf_norm_kms <= p["vinf_max_kms"] + 1e-12:
-                problems.append(f"transfer to {t.body}: |v_inf| {t.vinf_norm_kms} above {p['vinf_max_kms']} km/s")
-            if not any(abs(t.tof_days - x) < 1e-9 for x in p["tof_days"]):
-                problems.append(f"transfer to {t.body}: time of flight {t.tof_days} d is not one of the task's")
-            if (t.body, t.launch_mjd) in seen:
-                problems.append(f"transfer to {t.body} at {t.launch_mjd}: listed twice")
-            seen.add((t.body, t.launch_mjd))
-        return problems
+        return _check_ids(task, result) + screening.check_result(task.params, result.items)
 
     @staticmethod
     def merge(results, cfg: BushConfig, stage: int = 1):

@@ -205,3 +205,32 @@ def test_task_epochs_are_bit_identical_to_the_whole_grid_for_any_step():
     split = S.merge_stage1(S.screen(t.params).candidates for t in S.make_tasks(grid))
     one = S.merge_stage1([S.screen(S.make_tasks({**grid, "chunk_launches": 0})[0].params).candidates])
     assert S.stage1_digest(split) == S.stage1_digest(one)
+
+
+def test_check_result_re_solves_a_sample_and_catches_forged_or_withheld_transfers():
+    from kust.tour import screening
+    from dataclasses import replace as _replace
+
+    big = screening.make_tasks(screening.resolve_grid({"max_bodies": 32}))[0]
+    t_any = screening.screen(big.params).candidates[0]
+    i0 = round((t_any.launch_mjd - big.params["launch_first_mjd"]) / big.params["launch_step_days"]) + big.params.get("launch_index0", 0)
+    params = {**big.params, "bodies": [t_any.body, big.params["bodies"][0]], "launch_index0": i0, "n_launch": 3}
+    task = type("Task", (), {"params": params})
+    honest = list(screening.screen(params).candidates)
+    assert honest
+    n_pairs = len(params["bodies"]) * params["n_launch"]
+    assert screening.check_result(task.params, honest) == []
+    assert screening.check_result(task.params, honest, sample=n_pairs) == []
+    # an altered |v_inf| of a real pair, a withheld transfer and an invented one are all caught when re-solved
+    t0 = honest[0]
+    altered = [_replace(t0, vinf_kms=(t0.vinf_kms[0] + 1e-5,) + tuple(t0.vinf_kms[1:]))] + honest[1:]
+    assert any("re-solved" in p for p in screening.check_result(task.params, altered, sample=n_pairs))
+    assert any("re-solved" in p for p in screening.check_result(task.params, honest[1:], sample=n_pairs))
+    # off the grid: a launch epoch the task does not have, a body it does not have
+    off = [_replace(t0, launch_mjd=t0.launch_mjd + 0.5)] + honest[1:]
+    assert any("not an epoch of the task" in p for p in screening.check_result(task.params, off))
+    other = next(n for n in bodies.load_gtoc4().names if n not in params["bodies"])
+    stranger = [_replace(t0, body=other)] + honest[1:]
+    assert any("not a body of the task" in p for p in screening.check_result(task.params, stranger))
+    # the default sample is a pure function of the task
+    assert screening.check_result(task.params, honest[1:]) == screening.check_result(task.params, honest[1:])
