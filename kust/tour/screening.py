@@ -293,10 +293,11 @@ def check_result(params: dict, transfers, sample: int = SAMPLE_PAIRS) -> list:
     """Problems of a screening result (``transfers``) against its task's ``params``, as one-line strings
     (empty: accepted). Checked: every transfer's body is one of the task's, its launch epoch one of the task's
     grid, its time of flight one of the task's, |v_inf| within the bound, each (body, launch) at most once;
-    then ``sample`` (body, launch) pairs of the task, chosen deterministically from the task itself, are
-    screened again here and must give exactly what the result says for them (the transfer, or none): a
-    fabricated, altered or withheld entry of a sampled pair is caught, so a result cannot be forged without
-    risking detection, and ``kust replay --verify`` re-checks the same pairs."""
+    then ``sample`` (body, launch) pairs of the task (chosen from the task) and ``sample`` of the reported
+    entries (chosen from the result, by a hash) are screened again here and must give exactly what the
+    result says for them (the transfer, or none): a fabricated, altered or withheld entry of a sampled pair
+    is caught, so a result cannot be forged without risking detection, and ``kust replay --verify``
+    re-checks the same pairs."""
     names, first, step, n_launch, tofs, vmax, i0 = _check_params(params)
     bodies = set(names)
     launches = launch_epochs(first, step, n_launch, i0)
@@ -319,8 +320,12 @@ def check_result(params: dict, transfers, sample: int = SAMPLE_PAIRS) -> list:
         return problems
     seed = int(hashlib.sha256(json.dumps([names, first, step, n_launch, i0], sort_keys=True).encode()).hexdigest()[:12], 16)
     rng = np.random.default_rng(seed)
-    for k in rng.choice(len(names) * n_launch, size=min(sample, len(names) * n_launch), replace=False):
-        ib, il = divmod(int(k), n_launch)
+    pairs = [divmod(int(k), n_launch) for k in rng.choice(len(names) * n_launch, size=min(sample, len(names) * n_launch), replace=False)]
+    # and as many of the reported entries, chosen from the result itself (a fabricated entry risks being one)
+    reported = sorted(seen, key=lambda bl: hashlib.sha256(f"{seed}:{bl[0]}:{bl[1]!r}".encode()).hexdigest())[:sample]
+    index = {nm: k for k, nm in enumerate(names)}
+    pairs += [(index[b], int(np.argmin(np.abs(launches - lm)))) for b, lm in reported]
+    for ib, il in dict.fromkeys(pairs):
         redo = screen({**params, "bodies": [names[ib]], "launch_first_mjd": first, "n_launch": 1, "launch_index0": i0 + il})
         want = redo.candidates[0] if redo.candidates else None
         got = seen.get((names[ib], float(launches[il])))
