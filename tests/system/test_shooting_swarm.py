@@ -90,7 +90,14 @@ def test_every_step_is_recorded_and_verify_re_derives_the_choice(undisturbed):
     _, fin, mcap = undisturbed
     by_topic = read_mcap(mcap)
     tasks = of_type(by_topic, M.Task)
-    assert len({t.worker_id for t in tasks}) == 2  # one tour per shooter, at once
+    # one tour per shooter, at once, when both were up before the first task went out (a shooter still
+    # compiling its kernels on a fresh machine may find the other has taken both)
+    rec = load(str(mcap))
+    first_task = min(e.index for e in rec.entries if isinstance(e.msg, M.Task))
+    up = {e.msg.node_id for e in rec.entries if isinstance(e.msg, M.LivelinessChange) and e.msg.alive
+          and e.msg.role == "shooter" and e.index < first_task}
+    if len(up) == 2:
+        assert len({t.worker_id for t in tasks}) == 2
     for t in {t.task_id for t in tasks}:
         steps = [m for m in of_type(by_topic, M.ShootingStep) if m.task_id == t]
         result = [m for m in of_type(by_topic, M.TaskResult) if m.task_id == t][0]
