@@ -12,13 +12,12 @@ import signal
 import sys
 import time
 import uuid
-from importlib import resources
 from pathlib import Path
 
 import messages as M
 from kust.errors import InputError
 from kust.tour import screening
-from kust.tour.config import BUSH_TABLES, BushConfig
+from kust.tour.config import BUSH_TABLES, BushConfig, profile_path
 
 from nodes.options import check_options
 from nodes.runtime import read_toml
@@ -28,15 +27,6 @@ from .local_swarm import Interrupted, LocalSwarm, SwarmError
 PROFILE_TABLES = {"run", "coordinator", "screener", "shooter", "expander", "recorder"}
 RUN_KEYS = {"name", "workers", "description", "max_restarts", "auth"}
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
-
-
-def profile_path(profile: str) -> Path:
-    if profile in ("quick", "full"):
-        return Path(str(resources.files("kust") / "data" / "profiles" / f"{profile}.toml"))
-    p = Path(profile)
-    if not p.is_file():
-        raise InputError(f"--profile: expected quick, full or a TOML file, got {profile!r} (no such file)")
-    return p
 
 
 def load_profile(profile: str) -> dict:

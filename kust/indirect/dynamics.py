@@ -31,9 +31,9 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.integrate._ivp import dop853_coefficients as _dc
 
 from .. import constants as C
+from .. import dop853 as _dp
 
 DU_KM = C.AU
 TU_S = math.sqrt(C.AU**3 / C.MU_SUN)
@@ -50,12 +50,8 @@ NY = 13
 LAW_QUADRATIC, LAW_ARCTAN, LAW_LOGCOS = 0, 1, 2
 LAWS = {"quadratic": LAW_QUADRATIC, "arctan": LAW_ARCTAN, "logcos": LAW_LOGCOS}
 
-_A = np.ascontiguousarray(_dc.A[:_dc.N_STAGES, :_dc.N_STAGES])
-_B = np.ascontiguousarray(_dc.B)
-_C = np.ascontiguousarray(_dc.C[:_dc.N_STAGES])
-_E3 = np.ascontiguousarray(_dc.E3)
-_E5 = np.ascontiguousarray(_dc.E5)
-NSTAGE = _dc.N_STAGES
+_A, _B, _C, _E3, _E5 = _dp.A, _dp.B, _dp.C, _dp.E3, _dp.E5
+NSTAGE = _dp.N_STAGES
 
 
 @njit(cache=True, error_model="numpy")

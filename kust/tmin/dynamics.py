@@ -28,7 +28,8 @@ import math
 
 import numpy as np
 from numba import njit, prange
-from scipy.integrate._ivp import dop853_coefficients as _dc
+
+from .. import dop853 as _dp
 
 NY = 18
 I_P, I_EX, I_EY, I_IX, I_IY, I_LK, I_M, I_T = range(8)
@@ -450,12 +451,8 @@ def rhs(y, K, sp, par, eph, out):
 # --------------------------------------------------------------------------------------------------
 # DOP853 (Hairer's 8(5,3) pair; coefficients from scipy), over s in [0, 1] with K = Kf s
 
-_A = np.ascontiguousarray(_dc.A[:_dc.N_STAGES, :_dc.N_STAGES])
-_B = np.ascontiguousarray(_dc.B)
-_C = np.ascontiguousarray(_dc.C[:_dc.N_STAGES])
-_E3 = np.ascontiguousarray(_dc.E3)
-_E5 = np.ascontiguousarray(_dc.E5)
-NSTAGE = _dc.N_STAGES
+_A, _B, _C, _E3, _E5 = _dp.A, _dp.B, _dp.C, _dp.E3, _dp.E5
+NSTAGE = _dp.N_STAGES
 MAX_STEP_K = 0.5
 """Largest integration step in the angle K, rad (at least ~13 steps per revolution)."""
 Q_MIN = 1e-3
