@@ -3,7 +3,7 @@
 The dual part carries an exact first derivative through any chain of elementary operations; the
 complex parts allow a second, independent derivative by complex step (evaluate at x + i h, take
 Im(.)/h). Used together they give the mixed second derivatives the costate equations and the
-shooting Jacobian need (reference/tmin.md section 1.5):
+shooting Jacobian need (docs/tmin_models.md):
 
     f(CDual(x + 1j*h, 1.0))  ->  .a = f(x + ih)       Im(.a)/h = f'(x)
                                  .b = f'(x + ih)      Im(.b)/h = f''(x)

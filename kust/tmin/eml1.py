@@ -1,10 +1,10 @@
-"""The Earth-Moon L1 point as a state in the real ephemeris (reference/tmin.md section 3.2, definition A).
+"""The Earth-Moon L1 point as a state in the real ephemeris (docs/tmin_models.md, definition A).
 
 Definition A ("pulsating-rotating" frame): EML1 sits at the CR3BP fraction of the instantaneous
 Earth-Moon vector and moves with it, r_L1 = (1 - gamma1) r_M, v_L1 = (1 - gamma1) v_M (geocentric),
 so r = -gamma1 r_M, v = -gamma1 v_M selenocentric; gamma1 is the CR3BP L1 root for the mass ratio
 mu = mu_M/(mu_E + mu_M). Axes: ICRF/EME2000 (the DE421 frame). Geocentric elements use mu_E alone,
-selenocentric ones mu_M, as the seed's Table 1 does.
+selenocentric ones mu_M, as the Table 1 of Ivanyukhin, Petukhov & Sung (2022) does.
 """
 
 from __future__ import annotations

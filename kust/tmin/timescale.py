@@ -12,8 +12,8 @@ Assumptions (all of them):
   ample for lunar ephemeris look-ups (the Moon moves ~1 m in 1 ms).
 - The leap second itself (23:59:60) is not representable; seconds must be in [0, 60).
 
-The seed's Table 1 fits better with TT computed without leap seconds (UTC + 32.184 s) than with TDB
-(reference/tmin.md section 3.2; a hypothesis). ``epoch_jd(..., scale="paper")`` gives that epoch so the
+The paper's Table 1 fits better with TT computed without leap seconds (UTC + 32.184 s) than with TDB
+(docs/tmin_models.md; a hypothesis). ``epoch_jd(..., scale="paper")`` gives that epoch so the
 comparison can be made explicitly; ``scale="tdb"`` is the physically correct one and the default.
 """
 
@@ -86,7 +86,7 @@ def epoch_jd(utc: str, scale: str = "tdb") -> float:
     """Julian date of a UTC epoch in the requested scale.
 
     scale: "tdb" (TT + periodic term), "tt" (UTC + TAI-UTC + 32.184 s), or "paper" (UTC + 32.184 s:
-    TT without leap seconds, the seed's apparent time argument; a hypothesis, see module doc).
+    TT without leap seconds, the paper's apparent time argument; a hypothesis, see module doc).
     """
     if scale not in SCALES:
         raise InputError(f"time scale: expected one of {', '.join(SCALES)}, got {scale!r}")
