@@ -1,5 +1,5 @@
 """Recorder speed: does the recorder keep up with >= 50 000 messages/s without loss? And MCAP write/read
-rates against the anchors of reference/platform_notes.md (MCAP write from Python, zstd ~105 000 msg/s;
+rates against the anchors of benchmarks/README.md (MCAP write from Python, zstd ~105 000 msg/s;
 read 55-95 000 msg/s; zenoh pub/sub 1 KB BLOCK, 2 processes ~150 000 msg/s).
 
     .venv/bin/python benchmarks/bench_recorder.py            # everything (~1 min on 2 cores)

@@ -1,6 +1,6 @@
 """Physical and problem constants (km, s, kg, N; epochs in MJD).
 
-Values are those of the GTOC4 problem statement (reference/gtoc4_problem.md).
+Values are those of the GTOC4 problem statement (the GTOC4 problem statement, Petropoulos 2009).
 """
 
 MU_SUN = 1.32712440018e11

@@ -1,4 +1,4 @@
-"""Closed-form checks of the Tmin machinery (reference/tmin.md section 1.6).
+"""Closed-form checks of the Tmin machinery (docs/tmin_models.md).
 
 Quasi-circular coplanar spiral under tangential thrust, unperturbed, many revolutions: the speed obeys
 dv/dt = -T/m (circular orbits, v = sqrt(mu/r)) and the longitude dL/dt = v^3/mu. With the mass flow

@@ -16,7 +16,7 @@ Parameter vector ``par`` (float64):
     7..7+nb their mu.
 ``eph`` (nb, n, 6): third-body position and velocity relative to the central body at the table epochs.
 
-Equations: reference/tmin.md section 4 (the seed's eq. (1), (5)-(10) with the typos fixed); OM
+Equations: Ivanyukhin, Petukhov & Sung (2022), eq. (1), (5)-(10) (their typos fixed); OM
 Hamiltonian of section 1.3. Costate right-hand sides -dH/dx come from dual-number passes through H
 (the perturbing acceleration's own derivatives from ``accel_dual``, i.e. CDNAD).
 """
@@ -247,7 +247,7 @@ def ham_dual_multi(y, YD, K, sp, a0, G, at, par, Hd):
 
     a0, G, at: perturbing acceleration (Cartesian), its r- and t-derivatives at the nominal point;
     sp: scale of the perturbations (homotopy parameter; 1 = full model).
-    Tmin (reference/tmin.md 4.2): H = -T^2/2 + T k1 (k2 A1/m - p_m/c) + k1 k2 (A_r a_pr + A_t a_pt + A_n1 a_pn) + k1 p_t.
+    Tmin (Ivanyukhin, Petukhov & Sung 2022): H = -T^2/2 + T k1 (k2 A1/m - p_m/c) + k1 k2 (A_r a_pr + A_t a_pt + A_n1 a_pn) + k1 p_t.
     OM (section 1.3):            H = k1 [k2^2 (A_r^2 + A_t^2 + A_n^2)/2 + k2 A.a_p + p_t].
     """
     mu = par[0]

@@ -2,9 +2,9 @@
 
 MEE: p (km), e_x = e cos(w + W), e_y = e sin(w + W), i_x = tan(i/2) cos W, i_y = tan(i/2) sin W and the
 true longitude L = nu + w + W (rad). The Tmin dynamics use the auxiliary longitude K with L = K + L_K
-(reference/tmin.md section 1.1). Prograde orbits only (i < 180 deg), as the elements require.
+(docs/tmin_models.md). Prograde orbits only (i < 180 deg), as the elements require.
 
-Cartesian conversion: Walker, Ireland & Owens (1985) form (reference/tmin.md section 4.1). The MEE -> Cartesian
+Cartesian conversion: Walker, Ireland & Owens (1985) form. The MEE -> Cartesian
 direction is written with plain arithmetic so it also works on complex arrays (complex step).
 """
 

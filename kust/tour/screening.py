@@ -1,6 +1,6 @@
 """Stage one of the bush: Lambert screening Earth -> every asteroid over the launch window.
 
-The seed's first stage (reference/gtoc4_problem.md, "The method of the seed", step 1): launch every
+The first stage of Grigoriev & Zapletin (2009), docs/bush.md: launch every
 ``launch_step_days`` across the GTOC4 window, time of flight ``tof_min_days``..``tof_max_days`` in
 ``tof_step_days`` steps, zero-revolution prograde Lambert arcs from Earth's position at launch to the
 asteroid's position at arrival (heliocentric two-body, mu_sun). For every (asteroid, launch epoch) the

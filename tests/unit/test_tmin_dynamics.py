@@ -45,7 +45,7 @@ def test_rhs_is_the_canonical_system_of_H(mode, seed):
 
 @pytest.mark.parametrize("seed", [4, 5])
 def test_closed_forms_of_the_seed(seed):
-    """Seed eq. (8) for p_T, dp_m/dK = T k1 k2 A1/m^2 and dt/dK = k1 (reference/tmin.md 4.3)."""
+    """Seed eq. (8) for p_T, dp_m/dK = T k1 k2 A1/m^2 and dt/dK = k1."""
     par, eph = _fake_model()
     y, K = _state(seed)
     out = np.zeros(D.NY, dtype=complex)

@@ -1,4 +1,4 @@
-"""EML1 osculating elements against the seed's Table 1 (reference/tmin.md section 3.2) and the time-scale helper."""
+"""EML1 osculating elements against the seed's Table 1 and the time-scale helper."""
 
 import json
 import math
@@ -15,7 +15,7 @@ UTC = "2021-09-18T12:00:00"
 
 
 def test_tdb_epoch_matches_reference():
-    # reference/tmin.md: JD_TDB = 2459476.00080074 (TT - UTC = 69.184 s)
+    # the paper's epoch: JD_TDB = 2459476.00080074 (TT - UTC = 69.184 s)
     assert epoch_jd(UTC) == pytest.approx(2459476.00080074, abs=2e-8)
     assert (epoch_jd(UTC, "tt") - epoch_jd(UTC, "paper")) * 86400 == pytest.approx(37.0, abs=1e-6)
 

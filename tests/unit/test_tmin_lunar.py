@@ -13,7 +13,7 @@ from kust.tmin import lunar as LU
 
 
 def test_boundary_data_of_the_first_example():
-    """reference/tmin.md 3.3: initial orbit MEE; 3.2: EML1 true longitudes of both legs."""
+    """The paper's initial orbit (MEE) and the EML1 true longitudes of both legs."""
     prob = LU.LunarProblem()
     x0, a0 = LU.initial_orbit_mee(prob)
     assert a0 == pytest.approx(33628.137, abs=1e-3)
