@@ -34,6 +34,7 @@ differentiated by complex step too, and chained. The Jacobian has one block row 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -331,7 +332,6 @@ class MultipointProblem:
         rows, cols, vals = [], [], []
         dfdp = np.zeros(L.nf) if with_param else None
         self.last_status = 0
-        import time as _time
         for j in range(len(L.nodes)):
             rs = L.res_slices[j]
             u = self._unknowns(z, j)
@@ -349,9 +349,9 @@ class MultipointProblem:
                 cst = self._settings_cols(st, 1, -1)
                 Y0 = self.start_state(j, u[None, :].astype(complex), np.array([ta], dtype=complex), cst)
                 Yf = np.empty_like(Y0)
-                t1 = _time.perf_counter()
+                t1 = time.perf_counter()
                 _, _, status = D.flow(Y0, tb - ta, st.law, cst.beta, cst.s, st.rtol, st.atol, st.max_steps, Yf)
-                self.time_integration += _time.perf_counter() - t1
+                self.time_integration += time.perf_counter() - t1
                 self.n_integrations += 1
                 if status:
                     self.last_status = int(status)
@@ -377,9 +377,9 @@ class MultipointProblem:
             for c in range(D.NY):
                 YF[c + 1, c] += 1j * HSTEP
             Yf = np.empty_like(YF)
-            t1 = _time.perf_counter()
+            t1 = time.perf_counter()
             _, _, status = D.flow(YF, tb - ta, st.law, cF.beta, cF.s, st.rtol, st.atol, st.max_steps, Yf)
-            self.time_integration += _time.perf_counter() - t1
+            self.time_integration += time.perf_counter() - t1
             self.n_integrations += 1
             if status:
                 self.last_status = int(status)
