@@ -150,7 +150,9 @@ class Branch(Message):
 @register
 @dataclass(frozen=True)
 class StageSummary(Message):
-    """What a stage did and kept. ``digest``: sha256 of the kept set (kust.tour.screening.stage1_digest for stage one)."""
+    """What a stage did and kept. ``digest``: sha256 of the kept set (kust.tour.screening.stage1_digest for a
+    stage-one-only run, kust.tour.prune.kept_digest for the stages of a bush run). A bush stage publishes
+    one summary per kind (an expansion and its final stage share the stage number)."""
 
     TYPE = "kust.StageSummary/1"
     TOPIC = "stages/{stage}"
@@ -163,6 +165,8 @@ class StageSummary(Message):
     n_kept: int = spec(ge=0, doc="entries kept after pruning")
     digest: str = spec(doc="sha256 hex digest of the kept set")
     best: tuple[dict, ...] = spec((), doc="the best kept entries, small maps")
+    kind: str = spec("", doc="stage kind of a bush run: 'screen', 'expand', 'finish' or 'shoot' ('' for a stage-one-only run)")
+    detail: dict = spec({}, json_only=True, doc="the stage's full summary (kust.tour.stages.StageSummary, or the shooting merge)")
 
 
 @register

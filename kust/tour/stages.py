@@ -362,17 +362,9 @@ def summarise(stage: int, kind: str, kept, counts: dict, n_tasks: int, wall_s: f
 
 def run_stage(kind_cls, tasks, cfg, stage, order=None, pool=None, **merge_kw):
     """Run every task of a stage (in ``order``, a permutation, when given; on ``pool``, a
-    :class:`TaskPool`, when given), check each result against its task and merge. Raises RuntimeError
-    listing the problems of a failing result."""
+    :class:`TaskPool`, when given), check each result against its task (:func:`run_tasks`) and merge."""
     todo = [tasks[i] for i in (order if order is not None else range(len(tasks)))]
-    outs = pool.map(kind_cls.run_task, todo) if pool is not None and len(todo) > 1 else [kind_cls.run_task(t) for t in todo]
-    results = []
-    for t, r in zip(todo, outs):
-        problems = kind_cls.check_result(t, r)
-        if problems:
-            raise RuntimeError(f"task {t.task_id}: " + "; ".join(problems[:5]))
-        results.append(r)
-    return kind_cls.merge(results, cfg, stage, **merge_kw)
+    return kind_cls.merge(run_tasks(todo, pool), cfg, stage, **merge_kw)
 
 
 def _worker_init():
@@ -421,61 +413,51 @@ class GrowResult:
 
 
 def grow(cfg: BushConfig, transfers=None, progress=None, max_stages: int | None = None, workers: int = 1) -> GrowResult:
-    """Grow a bush in this process with the stage functions: stage one (screened here unless
-    ``transfers`` are given), expansion stages up to ``max_stages`` more asteroids (default
-    ``cfg.prune.max_stages``), the final stage on late branches after every stage and on the last kept
-    set (it may add one more asteroid on a long final leg: at most max_stages + 2 in all). ``progress(summary)`` is called after each stage. Ctrl-C (KeyboardInterrupt) stops the growth
-    and returns what was found so far with ``interrupted`` set. ``workers`` > 1 runs the tasks of
-    every stage on that many processes (:class:`TaskPool`): the same result, sooner."""
-    n_stages = cfg.prune.max_stages if max_stages is None else int(max_stages)
-    out = GrowResult([], [], [])
+    """Grow a bush in this process: the stages of :class:`kust.tour.plan.BushPlan` (stage one screened
+    here unless ``transfers`` are given, expansion stages up to ``max_stages`` more asteroids, default
+    ``cfg.prune.max_stages``, the final stage on late branches after every stage and on the last kept
+    set; it may add one more asteroid on a long final leg: at most max_stages + 2 in all), each task run
+    with its kind's ``run_task`` and checked with ``check_result``. ``progress(summary)`` is called after
+    each stage. Ctrl-C (KeyboardInterrupt) stops the growth and returns what was found so far with
+    ``interrupted`` set. ``workers`` > 1 runs the tasks of every stage on that many processes
+    (:class:`TaskPool`): the same result, sooner."""
+    from .plan import BushPlan
+
     report = progress or (lambda s: None)
     pool = TaskPool(workers) if workers > 1 else None
+    plan = None
+    interrupted = False
     try:
-        t0 = time.perf_counter()
-        if transfers is None:
-            tasks = Screen.make_tasks((), cfg)
-            kept, counts = run_stage(Screen, tasks, cfg, 1, pool=pool)
-        else:
-            tasks = ()
-            kept, counts = first_stage(transfers, cfg)
-        out.kept = kept
-        s = summarise(1, SCREEN, kept, counts, len(tasks), time.perf_counter() - t0)
-        out.summaries.append(s)
-        report(s)
-        for stage in range(2, n_stages + 2):
-            if not kept:
-                break
+        plan = BushPlan(cfg, max_stages, transfers)
+        if plan.summaries:
+            report(plan.summaries[-1])
+        while plan.step is not None:
             t0 = time.perf_counter()
-            tasks = Expand.make_tasks(kept, cfg, stage)
-            children, counts = run_stage(Expand, tasks, cfg, stage, pool=pool)
-            s = summarise(stage, EXPAND, children, counts, len(tasks), time.perf_counter() - t0)
-            out.summaries.append(s)
-            report(s)
-            last = not children or stage == n_stages + 1
-            finish_on = Finish.late(kept if not children else children, cfg, last)
-            if finish_on:
-                _finish(out, finish_on, cfg, stage, True, report, pool)
-            if not children:
-                break
-            kept = children
-            out.kept = kept
+            results = run_tasks(plan.step.tasks, pool)
+            report(plan.complete(results, time.perf_counter() - t0))
     except KeyboardInterrupt:
-        out.interrupted = True
+        interrupted = True
         if pool is not None:
             pool.close(terminate=True)
             pool = None
     finally:
         if pool is not None:
             pool.close()
-    return out
+    if plan is None:
+        return GrowResult([], [], [], interrupted)
+    return GrowResult(plan.summaries, plan.tours, plan.kept, interrupted)
 
 
-def _finish(out: GrowResult, branches, cfg, stage, add_body, report, pool=None):
-    t0 = time.perf_counter()
-    tasks = Finish.make_tasks(branches, cfg, stage, add_body)
-    tours, counts = run_stage(Finish, tasks, cfg, stage, pool=pool, previous=out.tours)
-    out.tours = tours
-    s = summarise(stage, FINISH, tours, counts, len(tasks), time.perf_counter() - t0)
-    out.summaries.append(s)
-    report(s)
+def run_tasks(tasks, pool=None) -> list:
+    """Run tasks of one kind (on ``pool`` when given) and check each result against its task; raises
+    RuntimeError listing the problems of a failing result."""
+    tasks = list(tasks)
+    if not tasks:
+        return []
+    kind_cls = KINDS[tasks[0].kind]
+    outs = pool.map(kind_cls.run_task, tasks) if pool is not None and len(tasks) > 1 else [kind_cls.run_task(t) for t in tasks]
+    for t, r in zip(tasks, outs):
+        problems = kind_cls.check_result(t, r)
+        if problems:
+            raise RuntimeError(f"task {t.task_id}: " + "; ".join(problems[:5]))
+    return outs
