@@ -103,19 +103,20 @@ class Child:
 class LocalSwarm:
     """A coordinator, a recorder (when ``recorder_out`` is given) and ``workers`` (role -> count) as
     subprocesses of this one. ``coordinator_options``/``worker_options``/``recorder_options`` become
-    ``--set key=<json>`` flags. ``log_stream``: where child log lines go (None: kept in memory only).
+    ``--set key=<json>`` flags (with ``per_role_options``, ``worker_options`` maps each role to its own). ``log_stream``: where child log lines go (None: kept in memory only).
     ``env``: extra environment for the children (workers default to NUMBA_NUM_THREADS=1, one core each).
     """
 
     def __init__(self, run_id: str, *, workers=None, coordinator_options=None, worker_options=None,
                  recorder_out=None, recorder_options=None, log_stream=sys.stderr, env=None,
                  python: str = sys.executable, grace_s: float = 10.0, ready_timeout_s: float = 120.0,
-                 max_restarts: int = 0, auth: bool = False):
+                 max_restarts: int = 0, auth: bool = False, per_role_options: bool = False):
         M.Header(run_id=run_id, seq=0, sender="launcher", send_time_ns=0)  # validates the run id
         self.run_id = run_id
         self.workers = dict(workers if workers is not None else {"screener": 2})
         self.coordinator_options = dict(coordinator_options or {})
         self.worker_options = dict(worker_options or {})
+        self.per_role_options = per_role_options
         self.recorder_out = os.fspath(recorder_out) if recorder_out is not None else None
         self.recorder_options = dict(recorder_options or {})
         self.log_stream = log_stream
@@ -378,7 +379,8 @@ class LocalSwarm:
         for role, n in self.workers.items():
             for k in range(int(n)):
                 node_id = f"{role}-{k + 1}"
-                self._spawn(role, node_id, client, self.worker_options, {"NUMBA_NUM_THREADS": "1"})
+                opts = self.worker_options.get(role, {}) if self.per_role_options else self.worker_options
+                self._spawn(role, node_id, client, opts, {"NUMBA_NUM_THREADS": "1"})
                 ids.append(node_id)
         self.wait_alive(ids)
         return self

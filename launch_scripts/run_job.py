@@ -17,63 +17,33 @@ from pathlib import Path
 import messages as M
 from kust.errors import InputError
 from kust.tour import screening
-from kust.tour.config import BUSH_TABLES, BushConfig, profile_path
+from kust.tour.config import load_profile as load_run_profile
 
 from nodes.options import check_options
-from nodes.runtime import read_toml
 
 from .local_swarm import Interrupted, LocalSwarm, SwarmError
 
-PROFILE_TABLES = {"run", "coordinator", "screener", "shooter", "expander", "recorder"}
-RUN_KEYS = {"name", "workers", "description", "max_restarts", "auth"}
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
+NODE_TABLES = ("screener", "expander", "shooter", "recorder")
 
 
 def load_profile(profile: str) -> dict:
-    """Read and check a profile; returns its tables (the grid resolved with defaults)."""
-    path = profile_path(profile)
-    try:
-        data = read_toml(str(path))
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    unknown = set(data) - PROFILE_TABLES
-    if unknown:
-        raise InputError(f"{path}: unknown table(s) {sorted(unknown)} (expected some of {sorted(PROFILE_TABLES)})")
-    run = dict(data.get("run", {}))
-    if set(run) - RUN_KEYS:
-        raise InputError(f"{path}: [run]: unknown key(s) {sorted(set(run) - RUN_KEYS)} (expected some of {sorted(RUN_KEYS)})")
-    workers = run.get("workers", 2)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"{path}: [run] workers: expected an integer >= 1, got {workers!r}")
-    max_restarts = run.get("max_restarts", 3)
-    if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
-        raise InputError(f"{path}: [run] max_restarts: expected an integer >= 0, got {max_restarts!r}")
-    auth = run.get("auth", True)
-    if not isinstance(auth, bool):
-        raise InputError(f"{path}: [run] auth: expected true or false, got {auth!r}")
-    # the bush's later-stage tables under [coordinator] are checked by their own typed configuration
-    # (kust.tour.config) and kept for `kust tour grow`; the coordinator node does not take them yet
-    coord_all = data.get("coordinator", {})
-    if not isinstance(coord_all, dict):
-        raise InputError(f"{path}: [coordinator]: expected a table, got {coord_all!r}")
-    bush_tables = {k: v for k, v in coord_all.items() if k in BUSH_TABLES and k != "stage1"}
-    BushConfig.from_dict(bush_tables, str(path), "coordinator.")
-    data = {**data, "coordinator": {k: v for k, v in coord_all.items() if k not in bush_tables}}
-    for table in PROFILE_TABLES - {"run"}:
-        if not isinstance(data.get(table, {}), dict):
-            raise InputError(f"{path}: [{table}]: expected a table, got {data[table]!r}")
+    """Read and check a profile with kust.tour.config (the one reader: run keys, the bush's typed tables,
+    the coordinator's scalars) and the node tables with nodes.options; returns the launcher's view of it."""
+    prof = load_run_profile(profile)
+    path = prof.path
+    for table in NODE_TABLES:
         try:
-            check_options(table, data.get(table, {}), f"{path}: [{table}]")
+            check_options(table, prof.nodes.get(table, {}), f"{path}: [{table}]")
         except ValueError as exc:
             raise InputError(str(exc)) from None
-    coord = dict(data.get("coordinator", {}))
-    try:
-        coord["stage1"] = screening.resolve_grid(coord.get("stage1", {}))
-    except InputError as exc:
-        raise InputError(f"{path}: [coordinator.stage1]: {exc}") from None
-    return {"path": str(path), "name": str(run.get("name", path.stem)), "workers": workers, "coordinator": coord,
-            "screener": dict(data.get("screener", {})), "shooter": dict(data.get("shooter", {})),
-            "recorder": dict(data.get("recorder", {})), "max_restarts": max_restarts, "auth": auth}
+    coord = {**prof.coordinator_given, "stage1": prof.bush.stage1}
+    if prof.until != "stage1":
+        coord["bush"] = {k: v for k, v in prof.bush.as_dict().items() if k != "stage1"}
+    if prof.until == "solution":
+        coord["shoot"] = dict(prof.shoot)
+    return {"path": path, "name": prof.name, "workers": prof.workers, "coordinator": coord, "until": prof.until,
+            **{t: dict(prof.nodes.get(t, {})) for t in NODE_TABLES}, "max_restarts": prof.max_restarts, "auth": prof.auth}
 
 
 class _Progress:
@@ -87,10 +57,34 @@ class _Progress:
         self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
         self.last = None
         self.last_t = 0.0
+        self.stage_lines: list = []  # lines of the stages the coordinator closed, not yet printed
+        self.coordinator_id = ""
+        self.shooting: dict = {}  # task id -> (stage of the continuation, its parameter)
+
+    def on_sample(self, key: str, sample) -> None:
+        """A tap on the run's messages (zenoh's thread): the coordinator's StageSummary lines, the
+        continuation parameter of each shooting task."""
+        topic = key.split("/")[2] if key.count("/") >= 2 else ""
+        if topic not in ("stages", "shooting"):
+            return
+        try:
+            if topic == "stages":
+                msg = M.decode(sample.payload.to_bytes(), M.StageSummary)
+                if msg.header.sender == self.coordinator_id and msg.detail:
+                    self.stage_lines.append(format_stage(msg))
+            elif key.endswith("/steps"):
+                msg = M.decode(sample.payload.to_bytes(), M.ShootingStep)
+                self.shooting[msg.task_id] = (msg.phase, msg.parameter)
+        except M.MessageError:
+            pass
 
     def show(self, swarm: LocalSwarm, t0: float, final: bool = False) -> None:
         if not self.enabled:
             return
+        while self.stage_lines:
+            line = self.stage_lines.pop(0)
+            self.stream.write(("\r" + " " * 100 + "\r" if self.tty else "") + line + "\n")
+            self.stream.flush()
         payload = swarm.last_status.get(swarm.coordinator_id)
         done = 0
         if payload is not None:
@@ -102,17 +96,38 @@ class _Progress:
         if fin is not None and "done" in fin.summary:
             done = fin.summary["done"]
         alive = sum(1 for i in swarm.worker_ids() if i in swarm.alive)
-        what = "stage 1" if self.role == "screener" else "shooting"
-        line = f"{what}: {done}/{self.n_tasks} tasks done, {alive} {self.role}(s) alive, {time.monotonic() - t0:.1f} s"
+        if self.role == "bush":
+            cont = ", ".join(f"{t[:9]} {ph} {par:.3g}" for t, (ph, par) in sorted(self.shooting.items()))
+            line = (f"{done} tasks done, {alive} worker(s) alive, {time.monotonic() - t0:.1f} s"
+                    + (f"; shooting: {cont}" if cont else ""))
+        else:
+            what = "stage 1" if self.role == "screener" else "shooting"
+            line = f"{what}: {done}/{self.n_tasks} tasks done, {alive} {self.role}(s) alive, {time.monotonic() - t0:.1f} s"
         now = time.monotonic()
         if self.tty:
-            self.stream.write("\r" + line.ljust(72) + ("\n" if final else ""))
+            self.stream.write("\r" + line[:100].ljust(100) + ("\n" if final else ""))
             self.stream.flush()
         elif final or (done != self.last and now - self.last_t >= 2.0):
             self.stream.write(line + "\n")
             self.stream.flush()
             self.last_t = now
         self.last = done
+
+
+def format_stage(msg) -> str:
+    """One line for a closed stage of a bush run (its StageSummary)."""
+    d = msg.detail
+    if msg.kind == "shoot":
+        return f"shooting: {msg.n_kept} of {msg.n_tasks} tour(s) converted and validated"
+    if msg.kind == "finish":
+        best = f"best tour K {d.get('best_K')}, {d.get('best_mass_kg', 0):.1f} kg" if msg.n_kept else "no complete tour yet"
+        return f"stage {msg.stage:3d} finish: {d.get('n_parents', 0):5d} late branches -> {d.get('n_children', 0):5d} tours; {best}"
+    if msg.kind == "screen":
+        return f"stage   1 screen: {msg.n_kept} first-stage branches kept, {d.get('n_launch_dates')} launch dates"
+    n_children = d.get("n_passing", {}).get("n_optimized", 0)
+    return (f"stage {msg.stage:3d} expand: {d.get('n_parents', 0):5d} parents -> {n_children:6d} children -> "
+            f"{msg.n_kept:5d} kept; K {d.get('best_K')}, best mass {d.get('best_mass_kg', 0):.1f} kg, "
+            f"{d.get('n_launch_dates')} launch dates")
 
 
 def run_job(profile: str = "full", workers: int | None = None, out=None, record=None, run_id: str | None = None,
@@ -141,7 +156,8 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
     n_tasks = len(screening.make_tasks(grid))
     coord_opts = {**prof["coordinator"], "profile": prof["name"], "out_dir": str(out), "require_recorder": True}
     log_path = out / "nodes.log"
-    role = "screener"
+    mode = prof["until"]
+    roles = {"stage1": ("screener",), "bush": ("screener", "expander"), "solution": ("screener", "expander", "shooter")}[mode]
     if tours:
         from kust.tour.model import read_tour
 
@@ -151,17 +167,24 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
                 docs.append(read_tour(p).to_dict())
             except RecursionError:
                 raise InputError(f"{p}: expected JSON nested at most a few levels deep") from None
-        coord_opts["shoot"] = {"tours": docs}
-        role, n_tasks, size = "shooter", len(docs), None
+        coord_opts.pop("bush", None)
+        coord_opts["shoot"] = {**{k: v for k, v in coord_opts.get("shoot", {}).items() if k != "top"}, "tours": docs}
+        mode, roles, n_tasks, size = "tours", ("shooter",), len(docs), None
         if not quiet:
             stream.write(f"kust run {run_id}: low-thrust conversion of {len(docs)} tour(s) on {n_workers} shooter(s)\n")
             stream.flush()
     elif not quiet:
         stream.write(f"kust run {run_id}: profile {prof['name']} ({prof['path']})\n"
                      f"  stage 1: {size['n_problems']} Lambert problems ({size['n_bodies']} asteroids x "
-                     f"{size['n_launch']} launch epochs x {size['n_tof']} times of flight) in {n_tasks} tasks, "
-                     f"{n_workers} screener(s)\n")
+                     f"{size['n_launch']} launch epochs x {size['n_tof']} times of flight) in {n_tasks} tasks\n")
+        if mode != "stage1":
+            b = prof["coordinator"]["bush"]
+            stream.write(f"  then the bush: beam B = {b['prune']['keep']}, up to {b['prune']['max_stages']} stages"
+                         + (f"; then the low-thrust conversion of the best {prof['coordinator']['shoot']['top']} tour(s)"
+                            if mode == "solution" else "") + "\n")
+        stream.write(f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
         stream.flush()
+    role = roles[0] if len(roles) == 1 else "bush"
     progress = _Progress(stream, n_tasks, not quiet, role)
     t0 = time.monotonic()
     finished = None
@@ -170,10 +193,12 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
     use_auth = prof["auth"] if auth is None else bool(auth)
     with open(log_path, "w", encoding="utf-8") as log_fh:
         tee = _Tee(log_fh, sys.stderr if verbose else None)
-        swarm = LocalSwarm(run_id, workers={role: n_workers}, coordinator_options=coord_opts,
-                           worker_options=prof[role], recorder_out=record, recorder_options=prof["recorder"],
-                           log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth)
+        swarm = LocalSwarm(run_id, workers={r: n_workers for r in roles}, coordinator_options=coord_opts,
+                           worker_options={r: prof[r] for r in roles}, per_role_options=True, recorder_out=record,
+                           recorder_options=prof["recorder"], log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth)
         swarm.verify = lambda fin: verify_outputs(fin, out, role)
+        progress.coordinator_id = swarm.coordinator_id
+        swarm.add_tap(progress.on_sample)
         previous = swarm.install_signal_handlers()
         try:
             try:
@@ -239,6 +264,18 @@ def verify_outputs(finished, out: Path, role: str) -> str:
         if digest != head.get("digest") or digest != s.get("digest"):
             return f"{path}: digest {digest} does not match the recorded digest {s.get('digest')}"
         return ""
+    if role == "bush":
+        path = out / "bush.json"
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            return f"{path}: cannot be read back ({exc})"
+        if finished.outputs.get("bush") != str(path) or len(doc.get("stages", [])) + ("shoot_digest" in s) != s.get("n_stages"):
+            return f"{path}: does not hold the {s.get('n_stages')} stage(s) the coordinator reported"
+        if s.get("best_tour_K") and not list((out / "tours").glob("tour-*.json")):
+            return f"{out / 'tours'}: the coordinator reported complete tours, none is there"
+        if "shoot_digest" not in s:
+            return ""
     if s.get("best") is None:
         return ""
     path = out / "solution"
@@ -249,6 +286,36 @@ def verify_outputs(finished, out: Path, role: str) -> str:
     except (OSError, ValueError) as exc:
         return f"{path}/summary.json: cannot be read back ({exc})"
     return ""
+
+
+def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, record, log_path, losses, ok) -> int:
+    w = stream.write
+    s = finished.summary
+    w(f"kust run {run_id}: {finished.status} in {elapsed:.1f} s with {n_workers} worker(s) per role, {s['n_stages']} stages\n")
+    if s.get("best_tour_K"):
+        w(f"  best impulsive tour  K = {s['best_tour_K']}, final mass {s['best_tour_mass_kg']:.3f} kg ({s['n_tours']} tours kept)\n")
+    else:
+        w("  no complete tour (none kept 500 kg, ended in time and fitted the engine)\n")
+    if "shoot_digest" in s:
+        for t in s["tasks"]:
+            drops = f", dropped {', '.join(t['dropped'])}" if t["dropped"] else ""
+            mass = f"{t['final_mass_kg']:.3f} kg" if t["final_mass_kg"] is not None else "-"
+            w(f"  {t['task_id']}  K {t['K_before']} -> {t['K']}  {mass}  {'valid' if t['valid'] else 'NOT valid'}{drops}\n")
+        if s["best"] is None:
+            w("  no tour gave a validated solution\n")
+        else:
+            w(f"  low-thrust solution  K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n")
+    w(f"  tasks             {s['n_tasks']} ({s['n_reissued']} re-issued, {s['n_failures']} failures, {s['n_duplicates']} duplicate results)\n")
+    w(f"  digest            {s['digest']}\n")
+    for name, path in sorted(finished.outputs.items()):
+        w(f"  {name:<17} {path}\n")
+    w(f"  recording         {record}\n  node logs         {log_path}\n")
+    for p in losses:
+        w(f"lost: {p}\n")
+    for p in problems:
+        w(f"problem: {p}\n")
+    stream.flush()
+    return 0 if ok else 1
 
 
 class _Tee:
@@ -281,6 +348,8 @@ def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers
         w(f"kust run {run_id}: did not finish ({elapsed:.1f} s)\n")
     else:
         s = finished.summary
+        if "n_stages" in s and "stages" in s and finished.status == "ok":
+            return _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, record, log_path, losses, ok)
         shooting = size is None
         what, who = ("shooting", "shooter") if shooting else ("stage 1", "screener")
         w(f"kust run {run_id}: {what} {finished.status} in {elapsed:.1f} s with {n_workers} {who}(s)\n")

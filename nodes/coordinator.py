@@ -4,9 +4,13 @@ Options (the ``[coordinator]`` table of a profile, or ``--set key=value``):
 
 - ``profile`` (str): the profile name recorded in RunConfig;
 - ``stage1`` (table): the stage-one grid (kust.tour.screening.GRID_DEFAULTS);
-- ``shoot`` (table): instead of stage one, convert tours to low thrust on shooter nodes:
-  ``tours`` (a list of kust.tour/1 documents), ``s_final``, ``max_drops`` (kust.indirect.stage); the best
-  validated solution goes to ``<out_dir>/solution/``;
+- ``bush`` (table): run the whole bush (``expand``, ``capacity``, ``prune``, ``finish`` tables of
+  kust.tour.config; the grid is ``stage1``) stage by stage: screeners for stage one, expanders for the
+  later stages and the final stage; the best complete tours go to ``<out_dir>/tours/``, the per-stage
+  summary to ``<out_dir>/bush.json`` (nodes.plan_run);
+- ``shoot`` (table): convert tours to low thrust on shooter nodes: after the bush its ``top`` best tours,
+  without a bush the ``tours`` given (kust.tour/1 documents); ``s_final``, ``s_fuel``, ``max_drops``
+  (kust.indirect.stage); the best validated solution goes to ``<out_dir>/solution/``;
 - ``out_dir`` (str): where stage1.json (or solution/) is written (nothing is written when empty);
 - ``require_recorder`` (bool, default false): hand out no work until a recorder's liveliness token is
   seen (then everything from RunConfig on is recorded); ``recorder_timeout_s`` (default 60);
@@ -18,8 +22,9 @@ Options (the ``[coordinator]`` table of a profile, or ``--set key=value``):
   ``max_held`` (default 2: a task and a prefetched one) tasks at once per worker; ``max_strikes``
   (default 5) lost tasks after which a worker gets no more work (nodes.workqueue).
 
-The node only moves data: the queue is nodes.workqueue.WorkQueue (pure), the tasks, the checks, the merge
-and the digest come from kust.tour.screening (stage one) or kust.indirect.stage (shooting).
+The node only moves data: the queue is nodes.workqueue.WorkQueue (pure); the tasks, the checks, the merges
+and the digests come from kust.tour.screening (a stage-one-only run) or the run's state machine
+kust.pipeline.RunPlan (a bush run, a shooting run), which ``kust replay --verify`` drives too.
 """
 
 from __future__ import annotations
@@ -30,16 +35,13 @@ import time
 import messages as M
 import zenoh
 from kust.errors import InputError
-from kust.indirect import stage as shooting
 from kust.tour import screening
 
+from .plan_run import PlanRun
 from .runtime import Node, NodeConfig, versions
 from .workqueue import TaskSpec, WorkQueue
 
 STAGE = 1
-STAGE_SHOOT = 1000
-"""Stage number of the shooting stage (after every stage of the bush)."""
-_ROLE_OF_KIND = {screening.TASK_KIND: "screener", shooting.TASK_KIND: "shooter"}
 
 
 def _float_opt(opts, name, default, positive=True):
@@ -70,21 +72,14 @@ class Coordinator:
             require_live=True, max_held=int(opts.get("max_held", 2)), max_strikes=int(opts.get("max_strikes", 5)),
         )
         self.stall_s = _float_opt(opts, "stall_s", 120.0)
-        self.shoot = opts.get("shoot")
-        if self.shoot is not None:
-            if not isinstance(self.shoot, dict):
-                raise InputError(f"coordinator option shoot: expected a table, got {type(self.shoot).__name__}")
-            self.shoot_settings = shooting.resolve_settings(self.shoot)
-            self.kind, self.stage_no = shooting.TASK_KIND, STAGE_SHOOT
-            self.tasks = shooting.make_tasks(list(self.shoot.get("tours", [])), self.shoot_settings)
-            if not self.tasks:
-                raise InputError("coordinator option shoot.tours: expected at least one tour")
+        self.plan = None
+        self.kind, self.stage_no = screening.TASK_KIND, STAGE
+        if opts.get("bush") is not None or opts.get("shoot") is not None:
+            self.plan = PlanRun(self, opts)
         else:
-            self.kind, self.stage_no = screening.TASK_KIND, STAGE
             self.tasks = screening.make_tasks(self.grid)
-        self.role = _ROLE_OF_KIND[self.kind]
-        for t in self.tasks:
-            self.queue.add(TaskSpec(t.task_id, self.kind, self.stage_no, t.params))
+            for t in self.tasks:
+                self.queue.add(TaskSpec(t.task_id, self.kind, self.stage_no, t.params))
         self.results: dict[str, dict] = {}
         self.valid: dict[str, bool] = {}
         self._check_header = M.Header(run_id=node.cfg.run_id, seq=0, sender=node.cfg.node_id, send_time_ns=0)
@@ -97,21 +92,25 @@ class Coordinator:
         self.finished_at = 0.0
         self.t_start = time.monotonic()
         self.t_recorder_wait = time.monotonic()
-        if self.kind == shooting.TASK_KIND:
-            self.log.info("shooting: %d tour(s) to convert", len(self.tasks))
+        if self.plan is not None:
             return
         size = screening.grid_size(self.grid)
         self.log.info("stage 1: %d tasks, %d bodies x %d launch epochs x %d tofs = %d Lambert problems",
                       len(self.tasks), size["n_bodies"], size["n_launch"], size["n_tof"], size["n_problems"])
 
     # ------------------------------------------------------------------ start
+    @property
+    def role(self) -> str:
+        """The worker role the open stage needs ('' when none is open)."""
+        if self.plan is None:
+            return "screener"
+        return self.plan.role
+
     def resolved_config(self) -> dict:
         cfg = self.node.cfg.as_dict()
         cfg["options"] = {**cfg["options"], "stage1": self.grid}
-        if self.kind == shooting.TASK_KIND:
-            shoot = {**self.shoot_settings, "tours": [t.params["tour"] for t in self.tasks]}
-            cfg["options"]["shoot"] = shoot
-            return {"node": cfg, "shoot": shoot, "n_tasks": len(self.tasks)}
+        if self.plan is not None:
+            return self.plan.resolved_config(cfg)
         return {"node": cfg, "stage1": self.grid, "n_tasks": len(self.tasks)}
 
     def begin(self) -> None:
@@ -168,8 +167,8 @@ class Coordinator:
         msg = self.node.decode_sample(sample, M.TaskResult)
         if msg is None:
             return
-        if self.kind == shooting.TASK_KIND:
-            return self._on_shoot_result(sample, msg)
+        if self.plan is not None:
+            return self.plan.on_result(sample, msg)
         try:
             cands, n_problems = self._check_result(msg)
         except Exception as exc:  # whatever is wrong with it, it is an invalid result, not a crash
@@ -187,34 +186,6 @@ class Coordinator:
         else:
             why = o.detail or f"unknown task {msg.task_id!r}"
             self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'task_id': {why}")
-
-    def _on_shoot_result(self, sample, msg) -> None:
-        """A shooting result: checked against its task and validated again here (kust.indirect.stage)."""
-        if msg.task_id not in self.queue:
-            self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'task_id': unknown task {msg.task_id!r}")
-            return
-        if self.queue.state(msg.task_id) == "done":
-            self.queue.complete(msg.task_id, msg.worker_id, msg.attempt)  # counted as a duplicate
-            return
-        try:
-            valid, problems = shooting.check_result(self.queue.spec(msg.task_id).params, msg.data)
-        except Exception as exc:
-            valid, problems = False, [f"{type(exc).__name__}: {exc}"]
-        if problems:
-            why = "; ".join(problems)
-            self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'data': {why}")
-            if self.queue.fail(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {why}").status == "gave_up":
-                self.log.error("task %s given up after an invalid result", msg.task_id)
-            return
-        o = self.queue.complete(msg.task_id, msg.worker_id, msg.attempt)
-        if o.status == "accepted":
-            self.results[msg.task_id] = msg.data
-            self.valid[msg.task_id] = valid
-            self.node.tasks_done += 1
-            self.log.info("shooting result %s from %s: K %s, %s kg, %s", msg.task_id, msg.worker_id, msg.data.get("K"),
-                          msg.data.get("final_mass_kg"), "valid" if valid else f"not valid ({msg.data.get('message')})")
-        elif o.status != "duplicate":
-            self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'task_id': {o.detail}")
 
     def _check_result(self, msg):
         """The candidates and problem count of a screening result, each candidate checked as the
@@ -283,8 +254,8 @@ class Coordinator:
         node = self.node
         s = self.queue.summary()
         outputs = {}
-        if self.kind == shooting.TASK_KIND:
-            return self._finish_shoot(s)
+        if self.plan is not None:
+            return self.plan.step_done()
         if self.queue.complete_ok:
             kept = screening.merge_stage1(self.results[t.task_id]["candidates"] for t in self.tasks)
             n_problems = sum(self.results[t.task_id]["n_problems"] for t in self.tasks)
@@ -313,34 +284,6 @@ class Coordinator:
             failed = self.queue.failed_tasks()
             summary = {"failed_tasks": failed, "errors": {t: self.queue.errors(t)[-3:] for t in failed[:20]}, **s}
             self.log.error("stage 1 failed: %d task(s) given up: %s", len(failed), failed[:10])
-        self._finished(status, summary, outputs)
-
-    def _finish_shoot(self, s: dict) -> None:
-        order = [t.task_id for t in self.tasks]
-        merged = shooting.merge(order, self.results, self.valid)
-        digest = shooting.digest(merged)
-        outputs = {}
-        best = merged["best"]
-        if best is not None and self.out_dir:
-            import os
-
-            from kust.solution import write_solution
-
-            data = self.results[best]
-            path = os.path.join(self.out_dir, "solution")
-            write_solution(path, data["rows"], data["summary"])
-            outputs["solution"] = path
-        self.node.send(M.StageSummary, stage=self.stage_no, n_tasks=len(self.tasks), n_results=len(self.results),
-                       n_failures=self.n_failure_msgs, n_reissued=self.queue.n_reissued, n_kept=merged["n_valid"],
-                       digest=digest, best=tuple(merged["tasks"]))
-        status = "ok" if self.queue.complete_ok else "failed"
-        summary = {"n_tasks": len(self.tasks), "best": best, "n_valid": merged["n_valid"], "digest": digest,
-                   "K": merged.get("K"), "final_mass_kg": merged.get("final_mass_kg"), "tasks": merged["tasks"],
-                   "elapsed_s": round(time.monotonic() - self.t_start, 3), **s}
-        if status == "failed":
-            summary["failed_tasks"] = self.queue.failed_tasks()
-        self.log.info("shooting done: %d valid of %d, best %s (K %s, %s kg)", merged["n_valid"], len(self.tasks), best,
-                      merged.get("K"), merged.get("final_mass_kg"))
         self._finished(status, summary, outputs)
 
     def _finished(self, status: str, summary: dict, outputs: dict) -> None:

@@ -2,7 +2,8 @@
 ``[recorder]`` tables and ``--set key=value``), with what each must be: checked once, before any process
 starts, so a typo or a bad value is one line naming the file, the key and the expectation (exit 2).
 
-A role that gains an option adds it here (``ROLE_OPTIONS``). Pure: no zenoh.
+A role that gains an option adds it here (``ROLE_OPTIONS``); the coordinator's scalar options are the
+fields of kust.tour.config.CoordinatorConfig (one definition for profiles and nodes). Pure: no zenoh.
 """
 
 from __future__ import annotations
@@ -53,12 +54,7 @@ _WORKER = {
 }
 
 ROLE_OPTIONS = {
-    "coordinator": {
-        "profile": _str, "stage1": _table, "shoot": _table, "out_dir": _str, "require_recorder": _bool,
-        "recorder_timeout_s": _num(), "lease_s": _num(), "max_failures": _int(1), "max_reissues": _int(0),
-        "retry_after_s": _num(allow_zero=True), "linger_s": _num(), "heartbeat_s": _num(), "stall_s": _num(),
-        "max_held": _int(1), "max_strikes": _int(1), "log_rejections_s": _num(),
-    },
+    "coordinator": {"stage1": _table, "bush": _table, "shoot": _table},  # and CoordinatorConfig's scalars
     "screener": dict(_WORKER),
     "shooter": dict(_WORKER),
     "expander": dict(_WORKER),
@@ -77,10 +73,30 @@ def check_options(role: str, options: dict, where: str) -> None:
         return
     for key, value in options.items():
         check = known.get(key)
+        if check is None and role == "coordinator":
+            from kust.errors import InputError
+            from kust.tour.config import CoordinatorConfig, check_field
+
+            try:
+                check_field(CoordinatorConfig, key, value)
+                continue
+            except InputError as exc:
+                text = str(exc)
+                if "unknown key" in text:
+                    text = f"{key}: unknown key (expected one of {', '.join(sorted(set(known) | _scalars()))})"
+                raise ValueError(f"{where} {text}") from None
         if check is None:
             raise ValueError(f"{where} {key}: unknown key (expected one of {', '.join(sorted(known))})")
         if not check(value):
             raise ValueError(f"{where} {key}: expected {check.expect}, got {value!r}")
+
+
+def _scalars() -> set:
+    from dataclasses import fields
+
+    from kust.tour.config import CoordinatorConfig
+
+    return {f.name for f in fields(CoordinatorConfig)}
 
 
 def nesting_depth(value, limit: int = 32) -> int:

@@ -635,6 +635,7 @@ class Node:
 ROLES = {
     "coordinator": "nodes.coordinator",
     "screener": "nodes.screener",
+    "expander": "nodes.expander",
     "shooter": "nodes.shooter",
     "recorder": "nodes.recorder",
 }

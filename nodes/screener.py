@@ -1,4 +1,5 @@
-"""The screener: stage-one Lambert screening tasks (kust.tour.screening.screen) on the pull loop.
+"""The screener: stage-one Lambert screening tasks (kust.tour.screening.screen) on the pull loop: kind
+``stage1.screen`` of a stage-one-only run, kind ``screen`` (kust.tour.stages.Screen) of a bush run.
 
 ``kust node screener --run ID --connect tcp/127.0.0.1:PORT``. The numba kernels are compiled (or loaded
 from the cache) once at start, before the node declares itself alive, so no task pays for it.
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import threading
 
-from kust.tour import screening
+from kust.tour import screening, stages
 
 from .runtime import NodeConfig
 from .worker import serve
@@ -17,6 +18,12 @@ from .worker import serve
 def screen_task(params: dict) -> dict:
     """Task kind ``stage1.screen``: params -> TaskResult data ({"candidates": [...], "n_problems": n})."""
     return screening.screen(params).as_dict()
+
+
+def bush_screen_task(params: dict) -> dict:
+    """Task kind ``screen`` of a bush run: params (a kust.tour.stages.ScreenTask as_dict) -> its StageResult as a dict."""
+    task = stages.task_from_dict(params)
+    return stages.Screen.run_task(task).as_dict()
 
 
 def warmup() -> None:
@@ -29,4 +36,4 @@ def warmup() -> None:
 
 
 def run(cfg: NodeConfig, stop: threading.Event) -> int:
-    return serve(cfg, stop, "screener", {screening.TASK_KIND: screen_task}, warmup=warmup)
+    return serve(cfg, stop, "screener", {screening.TASK_KIND: screen_task, stages.SCREEN: bush_screen_task}, warmup=warmup)

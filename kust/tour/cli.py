@@ -58,6 +58,8 @@ def register(parser):
     gr.add_argument("--children", type=int, help="children kept per branch (default: the profile's)")
     gr.add_argument("--workers", type=int, help="processes running the stage tasks (default 1: this process, whose compiled kernels already use every core)")
     gr.add_argument("--no-capacity", action="store_true", help="turn the thrust capacity check off (impulsive rules only)")
+    gr.add_argument("--tours", metavar="DIR", default=None,
+                    help="write the best complete tours (keep_tours of the profile) as kust.tour/1 files into DIR")
     gr.add_argument("--out", metavar="TOUR.json", help="write the best tour, evaluated")
     gr.add_argument("--bush", metavar="bush.json", help="write the per-stage summary and the best tours")
     gr.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -1,11 +1,12 @@
 """Typed configuration of a bush run, resolved once: frozen dataclasses with the defaults in one place.
 
 A run profile (``kust/data/profiles/quick.toml``, ``full.toml`` or any file of the same form) has the
-tables ``[run]`` (name, workers, description), ``[coordinator]`` (the work queue's settings) with the
-sub-tables ``[coordinator.stage1]`` (the stage-one grid, :data:`kust.tour.screening.GRID_DEFAULTS`),
+tables ``[run]`` (name, workers, description, max_restarts, auth, until: :data:`UNTIL`),
+``[coordinator]`` (the work queue's settings, :class:`CoordinatorConfig`) with the sub-tables
+``[coordinator.shoot]`` (the low-thrust conversion of the best tours, kust.pipeline.resolve_shoot), ``[coordinator.stage1]`` (the stage-one grid, :data:`kust.tour.screening.GRID_DEFAULTS`),
 ``[coordinator.expand]`` (:class:`ExpandConfig`), ``[coordinator.prune]`` (:class:`PruneConfig`),
-``[coordinator.finish]`` (:class:`FinishConfig`), and optionally ``[screener]``, ``[expander]`` and
-``[recorder]`` (node options, passed through). :func:`load_profile` reads a file and returns a
+``[coordinator.finish]`` (:class:`FinishConfig`), and optionally ``[screener]``, ``[expander]``,
+``[shooter]`` and ``[recorder]`` (node options, passed through and checked by the node layer). :func:`load_profile` reads a file and returns a
 :class:`RunProfile`; an unknown table or key, or a value of the wrong kind, raises
 :class:`kust.errors.InputError` with one line naming the file, the key and what was expected.
 
@@ -205,7 +206,8 @@ class FinishConfig(_Config):
 
 @dataclass(frozen=True)
 class CoordinatorConfig(_Config):
-    """The work queue of a swarm run (the coordinator node's scalar options; see nodes/coordinator.py)."""
+    """The coordinator node's scalar options (the ``[coordinator]`` table; nodes/coordinator.py says what
+    each does). The one definition: the node layer checks ``--set`` and profile values against it."""
 
     profile: str = _spec("str", "")
     out_dir: str = _spec("str", "")
@@ -214,8 +216,21 @@ class CoordinatorConfig(_Config):
     lease_s: float = _spec("float", 60.0, min=0.0, closed=False)
     max_failures: int = _spec("int", 3, min=1)
     max_reissues: int = _spec("int", 5, min=0)
-    retry_after_s: float = _spec("float", 0.2, min=0.0, closed=False)
+    retry_after_s: float = _spec("float", 0.2, min=0.0)
     linger_s: float = _spec("float", 5.0, min=0.0, closed=False)
+    heartbeat_s: float = _spec("float", 1.0, min=0.0, closed=False)
+    stall_s: float = _spec("float", 120.0, min=0.0, closed=False)
+    max_held: int = _spec("int", 2, min=1)
+    max_strikes: int = _spec("int", 5, min=1)
+    log_rejections_s: float = _spec("float", 2.0, min=0.0, closed=False)
+
+
+def check_field(cls, key: str, value):
+    """Check one value against a config class's field (unknown key or bad value: InputError naming the key)."""
+    names = {f.name: f for f in fields(cls)}
+    if key not in names:
+        raise InputError(f"{key}: unknown key (expected one of {', '.join(sorted(names))})")
+    return _check(cls, key, value, names[key].metadata)
 
 
 @dataclass(frozen=True)
@@ -257,8 +272,10 @@ class BushConfig:
 
 
 BUSH_TABLES = {"stage1": None, "expand": ExpandConfig, "capacity": CapacityConfig, "prune": PruneConfig, "finish": FinishConfig}
-PROFILE_TABLES = ("run", "coordinator", "screener", "expander", "recorder")
-RUN_KEYS = ("name", "workers", "description")
+PROFILE_TABLES = ("run", "coordinator", "screener", "expander", "shooter", "recorder")
+RUN_KEYS = ("name", "workers", "description", "max_restarts", "auth", "until")
+UNTIL = ("stage1", "bush", "solution")
+"""How far ``kust run`` goes: stage one only, the whole bush, or the bush and the low-thrust conversion."""
 
 
 @dataclass(frozen=True)
@@ -273,10 +290,16 @@ class RunProfile:
     coordinator: CoordinatorConfig
     bush: BushConfig
     nodes: dict = field(default_factory=dict)
+    max_restarts: int = 3
+    auth: bool = True
+    until: str = "solution"
+    shoot: dict = field(default_factory=dict)  # kust.pipeline.resolve_shoot of [coordinator.shoot]
+    coordinator_given: dict = field(default_factory=dict)  # the [coordinator] scalars as written
 
     def as_dict(self) -> dict:
         return {"path": self.path, "name": self.name, "workers": self.workers, "description": self.description,
-                "coordinator": self.coordinator.as_dict(), "bush": self.bush.as_dict(), "nodes": dict(self.nodes)}
+                "coordinator": self.coordinator.as_dict(), "bush": self.bush.as_dict(), "nodes": dict(self.nodes),
+                "max_restarts": self.max_restarts, "auth": self.auth, "until": self.until, "shoot": dict(self.shoot)}
 
 
 def profile_path(profile: str) -> Path:
@@ -307,7 +330,25 @@ def profile_from_dict(data: dict, path: str = "profile") -> RunProfile:
     for k in ("name", "description"):
         if k in run and not isinstance(run[k], str):
             raise InputError(f"{path}: [run] {k}: expected a string, got {run[k]!r}")
+    max_restarts = run.get("max_restarts", 3)
+    if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
+        raise InputError(f"{path}: [run] max_restarts: expected an integer >= 0, got {max_restarts!r}")
+    auth = run.get("auth", True)
+    if not isinstance(auth, bool):
+        raise InputError(f"{path}: [run] auth: expected true or false, got {auth!r}")
+    until = run.get("until", "solution")
+    if until not in UNTIL:
+        raise InputError(f"{path}: [run] until: expected one of {', '.join(UNTIL)}, got {until!r}")
     coord = dict(data.get("coordinator", {}))
+    shoot = coord.pop("shoot", {})
+    if not isinstance(shoot, dict):
+        raise InputError(f"{path}: [coordinator.shoot]: expected a table, got {shoot!r}")
+    from ..pipeline import resolve_shoot
+
+    try:
+        shoot = resolve_shoot(shoot)
+    except InputError as exc:
+        raise InputError(f"{path}: [coordinator.shoot] {str(exc).removeprefix('shoot: ')}") from None
     tables = {k: coord.pop(k) for k in list(coord) if k in BUSH_TABLES}
     for k, v in tables.items():
         if not isinstance(v, dict):
@@ -315,8 +356,9 @@ def profile_from_dict(data: dict, path: str = "profile") -> RunProfile:
     queue = CoordinatorConfig.from_dict(coord, f"{path}: [coordinator]")
     bush = BushConfig.from_dict(tables, str(path), "coordinator.")
     name = run.get("name", Path(path).stem)
-    nodes = {t: dict(data[t]) for t in ("screener", "expander", "recorder") if t in data}
-    return RunProfile(str(path), str(name), int(workers), str(run.get("description", "")), queue, bush, nodes)
+    nodes = {t: dict(data[t]) for t in ("screener", "expander", "shooter", "recorder") if t in data}
+    return RunProfile(str(path), str(name), int(workers), str(run.get("description", "")), queue, bush, nodes,
+                      max_restarts, auth, until, shoot, coord)
 
 
 def load_profile(profile: str) -> RunProfile:

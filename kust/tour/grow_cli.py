@@ -44,19 +44,34 @@ def format_summary(s) -> str:
             f"K {s.best_K}, best mass {s.best_mass_kg:.1f} kg, {s.n_launch_dates} launch dates  ({s.wall_s:.2f} s)")
 
 
-def bush_document(prof, cfg, res, wall_s: float, workers: int = 1) -> dict:
+def bush_document(profile: str, cfg, summaries, tours, interrupted: bool, wall_s: float, workers: int = 1) -> dict:
+    """The ``kust.bush/1`` document of a bush: its settings, one summary per stage, the best complete tours
+    (each with the thrust its impulses need at the capacity check's duty). ``kust tour grow --bush`` and
+    the swarm's ``bush.json`` are both this."""
     duty = cfg.capacity.duty
     return {
         "format": BUSH_FORMAT,
-        "profile": prof.name,
+        "profile": profile,
         "config": cfg.as_dict(),
-        "interrupted": res.interrupted,
+        "interrupted": bool(interrupted),
         "workers": workers,
         "wall_s": wall_s,
-        "stages": [s.as_dict() for s in res.summaries],
+        "stages": [s.as_dict() for s in summaries],
         "best": [{"K": t.K, "final_mass_kg": t.final_mass_kg, "duration_days": t.branch.duration_days,
-                  "required_thrust_n": t.required_thrust_n(duty), "tour": t.to_tour().to_dict()} for t in res.tours],
+                  "required_thrust_n": t.required_thrust_n(duty), "tour": t.to_tour().to_dict()} for t in tours],
     }
+
+
+def write_tours(directory, tours) -> str:
+    """The complete tours (best first) as ``kust.tour/1`` files ``tour-01-K52.json``, ... in ``directory``
+    (made if missing; earlier tour files there are replaced). Returns the directory."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    for old in d.glob("tour-*.json"):
+        old.unlink()
+    for i, t in enumerate(tours, 1):
+        (d / f"tour-{i:02d}-K{t.K}.json").write_text(json.dumps(t.to_tour().to_dict(), indent=1) + "\n")
+    return str(d)
 
 
 def grow_command(args, transfers=None, launch=None):
@@ -81,7 +96,10 @@ def grow_command(args, transfers=None, launch=None):
     if res.interrupted and not quiet:
         print("interrupted: keeping the best complete tour found so far", flush=True)
     if args.bush:
-        Path(args.bush).write_text(json.dumps(bush_document(prof, cfg, res, wall, workers), indent=1) + "\n")
+        doc = bush_document(prof.name, cfg, res.summaries, res.tours, res.interrupted, wall, workers)
+        Path(args.bush).write_text(json.dumps(doc, indent=1) + "\n")
+    if getattr(args, "tours", None) and res.tours:
+        write_tours(args.tours, res.tours)
     if res.best is None:
         return res, None, None
     ev = evaluate_tour(res.best.to_tour(), max_revs=max(args.max_revs, cfg.finish.max_revs))

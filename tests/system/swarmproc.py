@@ -18,6 +18,7 @@ def write_profile(path: Path, extra: str = "", stride: int = 6, tof_step: float 
     path.write_text(f"""[run]
 name = "test"
 workers = {workers}
+until = "stage1"
 
 [coordinator]
 retry_after_s = 0.05
