@@ -32,7 +32,7 @@ import messages as M
 from kust.errors import InputError
 
 from .recorder import RAW_ENCODING, RecordingScan, scan_recording
-from .verify import STAGE1, STAGE_SHOOT, Verification, _jsonable, format_verify, verify  # noqa: F401  (re-exported)
+from .verify import STAGE1, Verification, _jsonable, format_verify, verify  # noqa: F401  (re-exported)
 
 # ------------------------------------------------------------------------------------------------ loading
 @dataclass

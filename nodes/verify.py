@@ -22,8 +22,7 @@ if TYPE_CHECKING:
     from .tools import Recording
 
 STAGE1 = 1
-STAGE_SHOOT = 1000
-"""Stage numbers: stage one of the bush, and the shooting stage (nodes.coordinator)."""
+"""Stage number of a stage-one-only run's single stage."""
 
 
 @dataclass
@@ -63,6 +62,130 @@ def _normal(value):
     return msgpack.unpackb(msgpack.packb(value, use_bin_type=True), raw=False)
 
 
+@dataclass
+class History:
+    """The work queue's history re-derived from the recorded Task, TaskResult, TaskFailure and liveliness
+    messages (nodes.workqueue's rules): issues per task, the accepted result of each, duplicates, failures
+    and the cause of every re-issue."""
+
+    issues: dict
+    accepted: dict
+    duplicates: dict
+    counted_failures: int
+    failure_msgs: int
+    reissue_causes: Counter
+    reissued_tasks: dict
+    n_withdrawals: int
+
+
+def history(rec: Recording, v: Verification, end_index: int, data_ok, on_issue=None) -> History:
+    """Walk the file in order (the recorder writes in arrival order). ``data_ok(TaskResult, issued Tasks)
+    -> (ok, why)`` decides whether a first result is acceptable (else it counts as a failure);
+    ``on_issue(Task, accepted)`` is called before each Task is taken in (a plan run closes its stages there)."""
+    events = []
+    for e in rec.entries:
+        if e.msg is None:
+            continue
+        t = type(e.msg)
+        if t in (M.Task, M.TaskResult, M.TaskFailure, M.LivelinessChange):
+            events.append(e)
+    issues = defaultdict(list)  # task id -> [Task]
+    holder = {}  # task id -> (worker, attempt) of the current attempt, while assigned
+    state = {}  # task id -> "assigned" | "pending" | "done" | "failed"
+    accepted = {}  # task id -> TaskResult entry
+    duplicates = defaultdict(list)
+    counted_failures = 0
+    failure_msgs = 0
+    withdrawn = set()  # task ids whose current holder was lost (re-issue expected)
+    reissue_causes = Counter()
+    reissued_tasks = {}
+    n_withdrawals = 0
+    for e in events:
+        msg = e.msg
+        if e.index > end_index:
+            if isinstance(msg, (M.TaskResult, M.TaskFailure)):
+                v.notes.append(f"{type(msg).__name__} for {msg.task_id} from {msg.worker_id} arrived after the stage closed (ignored)")
+            elif isinstance(msg, M.Task):
+                v.differ(f"task {msg.task_id}: issued (attempt {msg.attempt}) after the stage closed")
+            continue
+        if isinstance(msg, M.Task):
+            if on_issue is not None:
+                on_issue(msg, accepted)
+            prev = issues[msg.task_id]
+            want = len(prev) + 1
+            if msg.attempt != want:
+                v.differ(f"task {msg.task_id}: issue #{want} has attempt {msg.attempt} (expected {want})")
+            if state.get(msg.task_id) == "done":
+                v.differ(f"task {msg.task_id}: re-issued (attempt {msg.attempt}) after its result was accepted")
+            if prev:
+                if state.get(msg.task_id) == "pending" and msg.task_id not in withdrawn:
+                    cause = "failure"
+                elif msg.task_id in withdrawn:
+                    cause = "worker lost"
+                else:
+                    cause = "lease expired"
+                    n_withdrawals += 1
+                reissue_causes[cause] += 1
+                reissued_tasks.setdefault(msg.task_id, []).append({"attempt": msg.attempt, "worker_id": msg.worker_id,
+                                                                    "cause": cause})
+            withdrawn.discard(msg.task_id)
+            prev.append(msg)
+            holder[msg.task_id] = (msg.worker_id, msg.attempt)
+            state[msg.task_id] = "assigned"
+        elif isinstance(msg, M.TaskResult):
+            tries = issues.get(msg.task_id)
+            if not tries:
+                v.differ(f"result for {msg.task_id} from {msg.worker_id}: no such task was issued")
+                continue
+            if not any(t.attempt == msg.attempt and t.worker_id == msg.worker_id for t in tries):
+                v.differ(f"result for {msg.task_id} attempt {msg.attempt} from {msg.worker_id}: that attempt was not issued to that worker")
+            if msg.task_id in accepted:
+                duplicates[msg.task_id].append(e)
+                continue
+            ok, why = data_ok(msg, tries)
+            if not ok:
+                v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): counted as a failure")
+                if holder.get(msg.task_id) == (msg.worker_id, msg.attempt) and state.get(msg.task_id) == "assigned":
+                    state[msg.task_id] = "pending"
+                continue
+            accepted[msg.task_id] = e
+            state[msg.task_id] = "done"
+            withdrawn.discard(msg.task_id)
+        elif isinstance(msg, M.TaskFailure):
+            failure_msgs += 1
+            if state.get(msg.task_id) == "assigned" and holder.get(msg.task_id) == (msg.worker_id, msg.attempt):
+                counted_failures += 1
+                state[msg.task_id] = "pending"
+        elif isinstance(msg, M.LivelinessChange) and not msg.alive and msg.role not in ("coordinator", "recorder"):
+            for tid, (w, _a) in holder.items():
+                if w == msg.node_id and state.get(tid) == "assigned":
+                    state[tid] = "pending"
+                    withdrawn.add(tid)
+                    n_withdrawals += 1
+
+    return History(issues, accepted, duplicates, counted_failures, failure_msgs, reissue_causes, reissued_tasks, n_withdrawals)
+
+
+def record_history_facts(v: Verification, h: History) -> None:
+    v.facts["tasks_issued"] = len(h.issues)
+    v.facts["task_messages"] = sum(len(x) for x in h.issues.values())
+    v.facts["reissued"] = h.reissued_tasks
+    v.facts["reissue_causes"] = dict(h.reissue_causes)
+    v.facts["accepted_results"] = len(h.accepted)
+    v.facts["duplicate_results"] = {k: len(x) for k, x in h.duplicates.items()}
+    v.facts["failure_messages"] = h.failure_msgs
+    v.facts["counted_failures"] = h.counted_failures
+
+
+def check_duplicates(v: Verification, h: History) -> None:
+    for tid, dups in h.duplicates.items():
+        first = h.accepted[tid].msg
+        for d in dups:
+            if _normal(d.msg.data) != _normal(first.data):
+                v.differ(f"task {tid}: duplicate result from {d.msg.worker_id} (attempt {d.msg.attempt}) carries different data "
+                         f"than the accepted one from {first.worker_id} (attempt {first.attempt})")
+
+
 def verify(rec: Recording) -> Verification:
     """Re-derive from the recording alone what the coordinator decided, and compare with what it published.
 
@@ -96,9 +219,17 @@ def verify(rec: Recording) -> Verification:
         if not configs:
             return v
     cfg = configs[0].msg.config
-    shoot_cfg = cfg.get("shoot")
-    stage_no = STAGE_SHOOT if shoot_cfg is not None else STAGE1
     finished_entries = rec.of(M.RunFinished)
+    if len(finished_entries) > 1:
+        v.differ(f"expected one RunFinished message, got {len(finished_entries)}")
+    if not finished_entries:
+        v.differ("no RunFinished message: the run did not end in the recording")
+    if cfg.get("bush") is not None or cfg.get("shoot") is not None:
+        from .verify_plan import verify_plan
+
+        verify_plan(rec, v, cfg, finished_entries)
+        return v
+    stage_no = STAGE1
     summary_entries = [e for e in rec.of(M.StageSummary) if e.msg.stage == stage_no]
     # what came after the coordinator closed the stage decided nothing (late duplicates, stale failures)
     if summary_entries:
@@ -107,22 +238,11 @@ def verify(rec: Recording) -> Verification:
         end_index = finished_entries[0].index
     else:
         end_index = len(rec.entries)
-    if len(finished_entries) > 1:
-        v.differ(f"expected one RunFinished message, got {len(finished_entries)}")
-    if not finished_entries:
-        v.differ("no RunFinished message: the run did not end in the recording")
 
     # the tasks the config implies
     grid = cfg.get("stage1")
     expected_tasks = None
-    if shoot_cfg is not None:
-        from kust.indirect import stage as shooting
-
-        try:
-            expected_tasks = shooting.make_tasks(shoot_cfg.get("tours", []), {k: x for k, x in shoot_cfg.items() if k != "tours"})
-        except Exception as exc:
-            v.differ(f"RunConfig.config.shoot does not give a task list: {exc}")
-    elif grid is None:
+    if grid is None:
         v.differ("RunConfig.config has no 'stage1' grid: the stage-one tasks cannot be re-derived")
     else:
         try:
@@ -132,96 +252,11 @@ def verify(rec: Recording) -> Verification:
         if expected_tasks is not None and "n_tasks" in cfg and cfg["n_tasks"] != len(expected_tasks):
             v.differ(f"RunConfig.config.n_tasks is {cfg['n_tasks']}, the grid gives {len(expected_tasks)} tasks")
 
-    # issue history, in file order (the recorder writes in arrival order)
-    events = []
-    for e in rec.entries:
-        if e.msg is None:
-            continue
-        t = type(e.msg)
-        if t in (M.Task, M.TaskResult, M.TaskFailure, M.LivelinessChange):
-            events.append(e)
-    shoot_valid = {}  # task id -> the trajectory validates (shooting runs)
-    issues = defaultdict(list)  # task id -> [Task]
-    holder = {}  # task id -> (worker, attempt) of the current attempt, while assigned
-    state = {}  # task id -> "assigned" | "pending" | "done" | "failed"
-    accepted = {}  # task id -> TaskResult entry
-    duplicates = defaultdict(list)
-    counted_failures = 0
-    failure_msgs = 0
-    withdrawn = set()  # task ids whose current holder was lost (re-issue expected)
-    reissue_causes = Counter()
-    reissued_tasks = {}
-    n_withdrawals = 0
-    for e in events:
-        msg = e.msg
-        if e.index > end_index:
-            if isinstance(msg, (M.TaskResult, M.TaskFailure)):
-                v.notes.append(f"{type(msg).__name__} for {msg.task_id} from {msg.worker_id} arrived after the stage closed (ignored)")
-            elif isinstance(msg, M.Task):
-                v.differ(f"task {msg.task_id}: issued (attempt {msg.attempt}) after the stage closed")
-            continue
-        if isinstance(msg, M.Task):
-            prev = issues[msg.task_id]
-            want = len(prev) + 1
-            if msg.attempt != want:
-                v.differ(f"task {msg.task_id}: issue #{want} has attempt {msg.attempt} (expected {want})")
-            if state.get(msg.task_id) == "done":
-                v.differ(f"task {msg.task_id}: re-issued (attempt {msg.attempt}) after its result was accepted")
-            if prev:
-                if state.get(msg.task_id) == "pending" and msg.task_id not in withdrawn:
-                    cause = "failure"
-                elif msg.task_id in withdrawn:
-                    cause = "worker lost"
-                else:
-                    cause = "lease expired"
-                    n_withdrawals += 1
-                reissue_causes[cause] += 1
-                reissued_tasks.setdefault(msg.task_id, []).append({"attempt": msg.attempt, "worker_id": msg.worker_id,
-                                                                    "cause": cause})
-            withdrawn.discard(msg.task_id)
-            prev.append(msg)
-            holder[msg.task_id] = (msg.worker_id, msg.attempt)
-            state[msg.task_id] = "assigned"
-        elif isinstance(msg, M.TaskResult):
-            tries = issues.get(msg.task_id)
-            if not tries:
-                v.differ(f"result for {msg.task_id} from {msg.worker_id}: no such task was issued")
-                continue
-            if not any(t.attempt == msg.attempt and t.worker_id == msg.worker_id for t in tries):
-                v.differ(f"result for {msg.task_id} attempt {msg.attempt} from {msg.worker_id}: that attempt was not issued to that worker")
-            if msg.task_id in accepted:
-                duplicates[msg.task_id].append(e)
-                continue
-            ok, why = _result_data_ok(msg, screening, tries[0].params) if shoot_cfg is None else _shoot_data_ok(msg, expected_tasks, shoot_valid)
-            if not ok:
-                v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): counted as a failure")
-                if holder.get(msg.task_id) == (msg.worker_id, msg.attempt) and state.get(msg.task_id) == "assigned":
-                    state[msg.task_id] = "pending"
-                continue
-            accepted[msg.task_id] = e
-            state[msg.task_id] = "done"
-            withdrawn.discard(msg.task_id)
-        elif isinstance(msg, M.TaskFailure):
-            failure_msgs += 1
-            if state.get(msg.task_id) == "assigned" and holder.get(msg.task_id) == (msg.worker_id, msg.attempt):
-                counted_failures += 1
-                state[msg.task_id] = "pending"
-        elif isinstance(msg, M.LivelinessChange) and not msg.alive and msg.role not in ("coordinator", "recorder"):
-            for tid, (w, _a) in holder.items():
-                if w == msg.node_id and state.get(tid) == "assigned":
-                    state[tid] = "pending"
-                    withdrawn.add(tid)
-                    n_withdrawals += 1
-
+    h = history(rec, v, end_index, lambda msg, tries: _result_data_ok(msg, screening, tries[0].params))
+    issues, accepted, duplicates = h.issues, h.accepted, h.duplicates
+    failure_msgs, n_withdrawals = h.failure_msgs, h.n_withdrawals
     issued_ids = list(issues)
-    v.facts["tasks_issued"] = len(issued_ids)
-    v.facts["task_messages"] = sum(len(x) for x in issues.values())
-    v.facts["reissued"] = reissued_tasks
-    v.facts["reissue_causes"] = dict(reissue_causes)
-    v.facts["accepted_results"] = len(accepted)
-    v.facts["duplicate_results"] = {k: len(x) for k, x in duplicates.items()}
-    v.facts["failure_messages"] = failure_msgs
-    v.facts["counted_failures"] = counted_failures
+    record_history_facts(v, h)
 
     stage1_tasks = [t for t in issued_ids if issues[t][0].stage == stage_no]
     if expected_tasks is not None:
@@ -243,16 +278,7 @@ def verify(rec: Recording) -> Verification:
     for tid in order:
         if tid in issues and tid not in accepted:
             v.differ(f"task {tid}: no accepted result (issued {len(issues[tid])} time(s))")
-    for tid, dups in duplicates.items():
-        first = accepted[tid].msg
-        for d in dups:
-            if _normal(d.msg.data) != _normal(first.data):
-                v.differ(f"task {tid}: duplicate result from {d.msg.worker_id} (attempt {d.msg.attempt}) carries different data "
-                         f"than the accepted one from {first.worker_id} (attempt {first.attempt})")
-
-    if shoot_cfg is not None:
-        _verify_shoot(rec, v, order, accepted, shoot_valid, expected_tasks, finished_entries, failure_msgs, n_withdrawals)
-        return v
+    check_duplicates(v, h)
 
     # the kept stage-one set
     lists = [accepted[tid].msg.data["candidates"] for tid in order if tid in accepted]
@@ -314,58 +340,6 @@ def verify(rec: Recording) -> Verification:
     return v
 
 
-def _shoot_data_ok(msg, expected_tasks, valid) -> tuple:
-    """A shooting result as the coordinator accepts it (kust.indirect.stage.check_result, validated again)."""
-    from kust.indirect import stage as shooting
-
-    params = next((t.params for t in expected_tasks or () if t.task_id == msg.task_id), None)
-    if params is None:
-        return False, f"task {msg.task_id} is not a task of the recorded tours"
-    try:
-        ok, problems = shooting.check_result(params, msg.data)
-    except Exception as exc:
-        return False, f"{type(exc).__name__}: {exc}"
-    if problems:
-        return False, "; ".join(problems)
-    valid[msg.task_id] = ok
-    return True, ""
-
-
-def _verify_shoot(rec, v, order, accepted, valid, expected_tasks, finished_entries, failure_msgs, n_withdrawals) -> None:
-    """The shooting stage re-derived: the kept solution is the best validated result (kust.indirect.stage.merge),
-    and the StageSummary and RunFinished say so."""
-    from kust.indirect import stage as shooting
-
-    results = {tid: accepted[tid].msg.data for tid in order if tid in accepted}
-    merged = shooting.merge(order, results, valid)
-    digest = shooting.digest(merged)
-    v.facts["kept"] = merged["n_valid"]
-    v.facts["digest"] = digest
-    v.facts["best"] = merged["best"]
-    summaries = [s for s in rec.messages(M.StageSummary) if s.stage == STAGE_SHOOT]
-    if len(summaries) != 1:
-        v.differ(f"expected one StageSummary for the shooting stage {STAGE_SHOOT}, got {len(summaries)}")
-    for ss in summaries[:1]:
-        derived = {"digest": digest, "n_kept": merged["n_valid"], "n_tasks": len(order), "n_results": len(accepted),
-                   "n_failures": failure_msgs, "n_reissued": n_withdrawals}
-        for name, want in derived.items():
-            if getattr(ss, name) != want:
-                v.differ(f"StageSummary stage {STAGE_SHOOT}: {name} is {getattr(ss, name)!r}, re-derived {want!r}")
-        if [_normal(dict(b)) for b in ss.best] != _normal(merged["tasks"]):
-            v.differ("StageSummary.best does not list the re-derived task outcomes")
-    for e in finished_entries[:1]:
-        fin = e.msg
-        complete = expected_tasks is not None and all(t.task_id in accepted for t in expected_tasks)
-        if fin.status == "ok" and not complete:
-            v.differ("RunFinished says 'ok' but not every task has an accepted result")
-        if complete and fin.status != "ok":
-            v.differ(f"RunFinished says {fin.status!r} but every task has an accepted result")
-        for name, want in (("best", merged["best"]), ("digest", digest), ("K", merged.get("K")),
-                           ("final_mass_kg", merged.get("final_mass_kg"))):
-            if fin.status == "ok" and fin.summary.get(name) != want:
-                v.differ(f"RunFinished.summary.{name} is {fin.summary.get(name)!r}, re-derived {want!r} (the best validated solution)")
-
-
 def _result_data_ok(msg, screening, params) -> tuple:
     """A screening result as the coordinator accepts it: well formed, on its task's grid, and the same
     deterministic sample of pairs re-solved (kust.tour.screening.check_result)."""
@@ -391,6 +365,8 @@ def format_verify(rec: Recording, v: Verification) -> str:
             out.append("    " + tid + ": " + ", ".join(f"attempt {i['attempt']} to {i['worker_id']} ({i['cause']})" for i in items))
         out.append(f"  results accepted: {f['accepted_results']}; duplicates: {sum(f['duplicate_results'].values())}; "
                    f"failure messages: {f['failure_messages']}")
+    for st in f.get("stages", []):
+        out.append(f"  stage {st['stage']} {st['kind']} re-derived: {st['n_kept']} kept, digest {st['digest'][:16]}")
     if "best" in f:
         out.append(f"  shooting re-derived: {f['kept']} validated solution(s), kept {f['best']}, digest {f['digest']}")
     elif "kept" in f:
