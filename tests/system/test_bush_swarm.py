@@ -1,0 +1,114 @@
+"""The bush on the swarm: `kust run` through real nodes (screeners, expanders, shooters, a recorder) on a
+small grid gives the same stages, digests and tours as `kust tour grow` in one process, writes tours/,
+bush.json and solution/, and its recording re-derives with `kust replay --verify`; a `kill -9` of an
+expander mid-stage changes nothing in the result."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swarmproc import KustRun, node_pids
+
+from kust.tour.config import load_profile
+from kust.tour.stages import grow
+
+PROFILE = """[run]
+name = "bush-test"
+workers = 2
+until = "{until}"
+
+[coordinator]
+lease_s = 60.0
+retry_after_s = 0.05
+
+[coordinator.stage1]
+launch_first_mjd = 59000.0
+launch_last_mjd = 59120.0
+launch_step_days = 20.0
+body_stride = 3
+chunk_bodies = 100
+
+[coordinator.prune]
+keep = {keep}
+max_stages = {stages}
+
+[coordinator.expand]
+parents_per_task = 3
+
+[coordinator.finish]
+late_days = 3652.5
+n_targets = 3
+
+[coordinator.shoot]
+top = 1
+"""
+
+
+def _profile(tmp_path, until="solution", keep=12, stages=3) -> Path:
+    p = tmp_path / "bush.toml"
+    p.write_text(PROFILE.format(until=until, keep=keep, stages=stages))
+    return p
+
+
+def _reference(profile: Path):
+    return grow(load_profile(str(profile)).bush)
+
+
+def _kust(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "kust", *args], capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+def _same_as_grow(out: Path, ref) -> dict:
+    doc = json.loads((out / "bush.json").read_text())
+    assert doc["format"] == "kust.bush/1"
+    assert [(s["kind"], s["stage"], s["digest"]) for s in doc["stages"]] == [(s.kind, s.stage, s.digest) for s in ref.summaries]
+    assert [b["tour"] for b in doc["best"]] == [t.to_tour().to_dict() for t in ref.tours]
+    files = sorted((out / "tours").glob("tour-*.json"))
+    assert len(files) == len(ref.tours) and ref.tours
+    assert json.loads(files[0].read_text()) == ref.tours[0].to_tour().to_dict()
+    return doc
+
+
+def test_kust_run_bush_and_shooting_equal_grow_and_verify(tmp_path):
+    prof = _profile(tmp_path)
+    ref = _reference(prof)
+    out = tmp_path / "out"
+    p = _kust("run", "--profile", str(prof), "--out", str(out), cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    _same_as_grow(out, ref)
+    assert "stage   2 expand" in p.stdout and "low-thrust solution  K =" in p.stdout
+    summary = json.loads((out / "solution" / "summary.json").read_text())
+    assert summary["K"] >= 2
+    ev = _kust("tour", "evaluate", str(sorted((out / "tours").glob("tour-*.json"))[0]), "--json", cwd=tmp_path)
+    assert ev.returncode == 0, ev.stdout + ev.stderr
+    val = _kust("validate", str(out / "solution"), cwd=tmp_path)
+    assert val.returncode == 0, val.stdout + val.stderr
+    rv = _kust("replay", str(out / "run.mcap"), "--verify", cwd=tmp_path)
+    assert rv.returncode == 0 and "OK: every decision re-derives" in rv.stdout, rv.stdout + rv.stderr
+    assert "stage 1000 shoot re-derived" in rv.stdout and "stage 4 finish re-derived" in rv.stdout
+
+
+def test_kill_9_of_an_expander_mid_stage_changes_nothing(tmp_path):
+    prof = _profile(tmp_path, until="bush", keep=30, stages=5)
+    ref = _reference(prof)
+    out = tmp_path / "out"
+    run = KustRun(["--profile", str(prof), "--out", str(out)], cwd=tmp_path)
+    try:
+        assert run.wait_line(lambda line: "stage   2 expand" in line, timeout=300), run.output
+        pid = node_pids(run.proc.pid)["expander-1"]
+        os.kill(pid, signal.SIGKILL)
+        rc = run.wait(600)
+        assert rc == 0, run.output
+    finally:
+        run.kill_everything()
+    _same_as_grow(out, ref)
+    assert "expander-1" in run.output  # the loss (or its restart) is reported
+    rv = _kust("replay", str(out / "run.mcap"), "--verify", cwd=tmp_path)
+    assert rv.returncode == 0, rv.stdout + rv.stderr
