@@ -1,4 +1,5 @@
-"""The main job behind `kust run`: stage one of the bush on a local swarm, with progress and a summary.
+"""The main job behind `kust run`: the bush and the low-thrust conversion on a local swarm, with progress,
+a summary and DIR/summary.json.
 
 Profiles are TOML files: ``quick`` and ``full`` ship in kust/data/profiles/, any other path is read as
 a file. Tables: ``[run]`` (name, workers, description), ``[coordinator]`` (the coordinator's options,
@@ -7,6 +8,7 @@ with the grid in ``[coordinator.stage1]``), optionally ``[screener]`` and ``[rec
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import sys
@@ -27,10 +29,12 @@ EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 NODE_TABLES = ("screener", "expander", "shooter", "recorder")
 
 
-def load_profile(profile: str) -> dict:
+def load_profile(profile: str, until: str | None = None) -> dict:
     """Read and check a profile with kust.tour.config (the one reader: run keys, the bush's typed tables,
     the coordinator's scalars) and the node tables with nodes.options; returns the launcher's view of it."""
     prof = load_run_profile(profile)
+    if until is not None:
+        prof = dataclasses.replace(prof, until=until)
     path = prof.path
     for table in NODE_TABLES:
         try:
@@ -75,7 +79,7 @@ class _Progress:
             elif key.endswith("/steps"):
                 msg = M.decode(sample.payload.to_bytes(), M.ShootingStep)
                 self.shooting[msg.task_id] = (msg.phase, msg.parameter)
-        except M.MessageError:
+        except (M.MessageError, TypeError, ValueError, KeyError):  # progress only: a line we cannot make is skipped
             pass
 
     def show(self, swarm: LocalSwarm, t0: float, final: bool = False) -> None:
@@ -117,30 +121,31 @@ class _Progress:
 def format_stage(msg) -> str:
     """One line for a closed stage of a bush run (its StageSummary)."""
     d = msg.detail
+    mass = d.get("best_mass_kg") or 0.0
     if msg.kind == "shoot":
         return f"shooting: {msg.n_kept} of {msg.n_tasks} tour(s) converted and validated"
     if msg.kind == "finish":
-        best = f"best tour K {d.get('best_K')}, {d.get('best_mass_kg', 0):.1f} kg" if msg.n_kept else "no complete tour yet"
+        best = f"best tour K {d.get('best_K')}, {mass:.1f} kg" if msg.n_kept else "no complete tour yet"
         return f"stage {msg.stage:3d} finish: {d.get('n_parents', 0):5d} late branches -> {d.get('n_children', 0):5d} tours; {best}"
     if msg.kind == "screen":
         return f"stage   1 screen: {msg.n_kept} first-stage branches kept, {d.get('n_launch_dates')} launch dates"
     n_children = d.get("n_passing", {}).get("n_optimized", 0)
     return (f"stage {msg.stage:3d} expand: {d.get('n_parents', 0):5d} parents -> {n_children:6d} children -> "
-            f"{msg.n_kept:5d} kept; K {d.get('best_K')}, best mass {d.get('best_mass_kg', 0):.1f} kg, "
+            f"{msg.n_kept:5d} kept; K {d.get('best_K')}, best mass {mass:.1f} kg, "
             f"{d.get('n_launch_dates')} launch dates")
 
 
-def run_job(profile: str = "full", workers: int | None = None, out=None, record=None, run_id: str | None = None,
+def run_job(profile: str = "quick", workers: int | None = None, out=None, record=None, run_id: str | None = None,
             quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None,
-            auth: bool | None = None) -> int:
-    """Run stage one on a local swarm (or, with ``tours``, the low-thrust conversion of those tour files on
-    shooter nodes); returns the exit code: 0 the run finished and its result files match the recorded
+            auth: bool | None = None, until: str | None = None) -> int:
+    """Run the profile's pipeline on a local swarm (``until``: stage1, bush or solution, default the
+    profile's) — or, with ``tours``, the low-thrust conversion of those tour files on shooter nodes; returns the exit code: 0 the run finished and its result files match the recorded
     digest (lost workers or a lost recorder are reported, not fatal), 1 the run failed, 130/143 stopped by
     SIGINT/SIGTERM (every process of the run stopped, the recording finished).
 
     ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control."""
     stream = stream or sys.stdout
-    prof = load_profile(profile)
+    prof = load_profile(profile, until)
     n_workers = int(workers or prof["workers"])
     run_id = run_id or f"run-{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:4]}"
     try:
@@ -238,8 +243,23 @@ def run_job(profile: str = "full", workers: int | None = None, out=None, record=
         problem = verify_outputs(finished, out, role)
         if problem:
             problems.append(problem)
+    write_run_summary(out / "summary.json", run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses)
     return _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses,
                     swarm.restarts)
+
+
+def write_run_summary(path: Path, run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses) -> None:
+    """DIR/summary.json: what the run did (the coordinator's RunFinished summary and outputs), how long it
+    took, the messages seen per topic, lost and restarted workers, problems."""
+    doc = {"format": "kust.run/1", "run_id": run_id, "profile": prof["name"], "profile_path": prof["path"], "until": mode,
+           "status": finished.status if finished is not None else "did not finish",
+           "ok": finished is not None and finished.status == "ok" and not problems, "elapsed_s": round(elapsed, 3),
+           "workers_per_role": n_workers, "roles": list(roles), "summary": finished.summary if finished is not None else {},
+           "outputs": finished.outputs if finished is not None else {}, "message_counts": dict(sorted(swarm.counts.items())),
+           "losses": list(losses), "restarts": list(swarm.restarts), "problems": list(problems)}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc, indent=1, default=str) + "\n")
+    tmp.replace(path)
 
 
 def _say(stream, quiet, line):

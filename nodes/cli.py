@@ -30,13 +30,15 @@ def _node(args) -> int:
 
 
 def register_run(parser):
-    """Run the main job on a local swarm: stage one of the bush (Lambert screening Earth -> every
-    asteroid), with a coordinator, N screeners and a recorder as processes on this machine. Writes
-    DIR/stage1.json and DIR/run.mcap and prints a summary."""
-    parser.add_argument("--profile", default="full", metavar="quick|full|FILE.toml",
-                        help="run profile: 'full' (default: the whole stage-one grid), 'quick' (a reduced grid), or a TOML file")
+    """Run the main job on a local swarm: the bush (stage one's Lambert screening, then expansion and
+    final stages, pruned by the coordinator) and the low-thrust conversion of its best tours, with a
+    coordinator, N screeners, expanders and shooters and a recorder as processes on this machine. Writes
+    DIR/tours/, DIR/bush.json, DIR/solution/, DIR/summary.json and DIR/run.mcap and prints a summary."""
+    parser.add_argument("--profile", default="quick", metavar="quick|full|FILE.toml",
+                        help="run profile: 'quick' (default: a reduced stage-one grid, B = 100), 'full' (the full "
+                             "stage-one grid, B = 1000), or a TOML file")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="screener processes (default: the profile's, else 2)")
+                        help="worker processes per role (default: the profile's, else 2)")
     parser.add_argument("--out", default=None, metavar="DIR", help="output directory (default recordings/<run id>)")
     parser.add_argument("--record", default=None, metavar="FILE.mcap", help="where the recording goes (default DIR/run.mcap)")
     parser.add_argument("--run", dest="run_id", default=None, help="run id (default: run-<time>-<random>)")
@@ -45,6 +47,9 @@ def register_run(parser):
     parser.add_argument("--tours", nargs="+", metavar="TOUR.json", default=None,
                         help="instead of stage one, convert these impulsive tours to low thrust on shooter nodes (one per "
                              "worker) and keep the best validated solution in DIR/solution/")
+    parser.add_argument("--until", choices=("stage1", "bush", "solution"), default=None,
+                        help="how far to go: stage one only, the whole bush (tours/, bush.json), or the bush and the "
+                             "low-thrust conversion of its best tours (solution/); default: the profile's [run] until, else solution")
     parser.add_argument("--no-auth", dest="auth", action="store_false", default=None,
                         help="no per-run credentials and access control (default: on; docs/security.md)")
     parser.set_defaults(func=_run)
@@ -57,4 +62,4 @@ def _run(args) -> int:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
                    run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours,
-                   auth=args.auth)
+                   auth=args.auth, until=args.until)

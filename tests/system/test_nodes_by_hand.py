@@ -121,7 +121,7 @@ def test_a_run_from_separately_started_nodes(tmp_path):
 
 
 def test_kust_run_quick_profile(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "kust", "run", "--profile", "quick", "--workers", "1",
+    p = subprocess.run([sys.executable, "-m", "kust", "run", "--profile", "quick", "--until", "stage1", "--workers", "1",
                         "--out", str(tmp_path / "q")], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert p.returncode == 0, p.stdout + p.stderr
     head, kept = screening.read_stage1(tmp_path / "q" / "stage1.json")
