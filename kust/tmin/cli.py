@@ -1,4 +1,4 @@
-"""`kust tmin ...`: the second seed's minimum-thrust problems (EML1 elements, the lunar example, a leg)."""
+"""`kust tmin ...`: the minimum-thrust problems (EML1 elements, the lunar example, a leg, a tour's legs, halo transfers)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from ..errors import InputError
 
 def register(parser):
     """Minimum-thrust problems of the second seed (Earth-Moon transfers; heliocentric leg feasibility)."""
-    sub = parser.add_subparsers(dest="tmin_command", metavar="{eml1,lunar,leg,halo}")
+    sub = parser.add_subparsers(dest="tmin_command", metavar="{eml1,lunar,leg,tour,halo}")
 
     p = sub.add_parser("eml1", help="geocentric and selenocentric osculating elements of EML1 at an epoch")
     p.add_argument("--utc", default="2021-09-18T12:00:00", help="epoch, ISO UTC (default: the seed's 2021-09-18T12:00:00)")
@@ -47,6 +47,23 @@ def register(parser):
     p.add_argument("--tmax", type=float, default=None, help="available thrust, N, for the feasibility verdict (default: GTOC4 0.135)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_leg)
+
+    p = sub.add_parser("tour", help="minimum thrust of every leg of a kust.tour/1 tour, with the end velocities the tour implies",
+                       description="Minimum thrust of every leg of a complete tour (kust.tmin.tour_legs): leg i runs from body i to "
+                                   "body i+1 with the velocities the impulsive evaluation implies, each flyby impulse flown on the leg "
+                                   "after the body (--share moves a fraction onto the leg before). The legs together are one "
+                                   "trajectory, so a largest T_min <= Tmax shows the tour flyable (sufficient, not necessary). "
+                                   "Exit 0: every leg converged and needs <= Tmax; 1: some leg needs more or did not converge; 2: bad input.")
+    p.add_argument("tour", metavar="TOUR.json", help="a kust.tour/1 tour file")
+    p.add_argument("--share", type=float, default=0.0, help="fraction of each flyby impulse flown on the leg before the body (default 0)")
+    p.add_argument("--legs", default=None, metavar="I,J,..", help="solve only these legs (0 = the launch leg); the verdict needs all")
+    p.add_argument("--all-arcs", action="store_true", help="also start each leg from its other Lambert arcs (up to --max-revs), keep the least T_min")
+    p.add_argument("--max-revs", type=int, default=2, help="revolutions of the impulsive evaluation's arcs (default 2)")
+    p.add_argument("--m0", type=float, default=None, help="initial mass, kg (default: GTOC4 1500)")
+    p.add_argument("--isp", type=float, default=None, help="specific impulse, s (default: GTOC4 3000)")
+    p.add_argument("--tmax", type=float, default=None, help="available thrust, N (default: GTOC4 0.135)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_tour)
 
     p = sub.add_parser("halo", help="minimum-thrust transfer from a 42164 km circular orbit to a halo orbit's manifold (Table 3)")
     p.add_argument("--orbit", required=True, metavar="NAME", help="L1HO, L1NRHO or L2HO")
@@ -160,6 +177,52 @@ def _leg(args) -> int:
         else:
             print("no candidate converged")
     return 0 if out["converged"] else 1
+
+
+def _tour(args) -> int:
+    from ..tour.model import read_tour
+    from .tour_legs import tour_leg_tmin
+
+    tour = read_tour(args.tour)
+    legs = None
+    if args.legs is not None:
+        try:
+            legs = [int(x) for x in args.legs.split(",") if x.strip()]
+        except ValueError:
+            raise InputError(f"--legs: expected comma-separated leg indices, got {args.legs!r}") from None
+    if not (0 <= args.max_revs <= 20):
+        raise InputError(f"--max-revs: expected an integer in [0, 20], got {args.max_revs}")
+    if not (math.isfinite(args.share) and 0.0 <= args.share <= 1.0):
+        raise InputError(f"--share: expected a fraction in [0, 1], got {args.share}")
+    res = tour_leg_tmin(tour, share=args.share, legs=legs, m0=args.m0, isp=args.isp, tmax=args.tmax, max_revs=args.max_revs,
+                        all_arcs=args.all_arcs)
+    out = res.to_dict()
+    ok = res.converged and all(lg["tmin_chained_n"] <= res.tmax_n for lg in res.legs) and (legs is not None or res.feasible)
+    if args.json:
+        print(json.dumps(out))
+        return 0 if ok else 1
+    print(f"tour {res.source}: {len(res.legs)} legs, each flyby impulse {1 - res.share:.2f} on the leg after the body, "
+          f"Tmax {res.tmax_n} N")
+    print(f"  {'leg':>3s} {'from':>10s} {'to':>10s} {'MJD0':>11s} {'days':>7s} {'revs':>4s} {'Tmin N':>9s} {'chained N':>9s} "
+          f"{'OM bracket N':>17s} {'time s':>6s}")
+    for lg in res.legs:
+        b0, b1 = lg["bodies"]
+        days = lg["mjdf"] - lg["mjd0"]
+        if lg["tmin_chained_n"] is None:
+            print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjd0']:11.3f} {days:7.2f} {lg['revs']:4d}  not converged: {lg['message']}")
+            continue
+        br = "" if lg["om_lower_n"] is None else f"[{lg['om_lower_n']:.4f}, {lg['om_upper_n']:.4f}]"
+        flag = "  > Tmax" if lg["tmin_chained_n"] > res.tmax_n else ""
+        print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjd0']:11.3f} {days:7.2f} {lg['revs']:4d} {lg['tmin_n']:9.5f} "
+              f"{lg['tmin_chained_n']:9.5f} {br:>17s} {lg['seconds']:6.2f}{flag}")
+    if res.converged:
+        print(f"largest Tmin {out['max_tmin_N']:.5f} N (leg {out['worst_leg']}; {out['max_tmin_ref_N']:.5f} N at the initial mass), "
+              f"{len(out['legs_above'])} legs above {res.tmax_n} N, final mass {res.final_mass_kg:.1f} kg, {res.seconds:.1f} s")
+        if legs is None:
+            print("the legs together fly the tour with this thrust: " + ("feasible" if res.feasible else "not shown feasible"))
+    else:
+        print("some leg did not converge: the tour is not shown feasible")
+    return 0 if ok else 1
 
 
 def _halo(args) -> int:
