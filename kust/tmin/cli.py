@@ -197,7 +197,10 @@ def _tour(args) -> int:
     res = tour_leg_tmin(tour, share=args.share, legs=legs, m0=args.m0, isp=args.isp, tmax=args.tmax, max_revs=args.max_revs,
                         all_arcs=args.all_arcs)
     out = res.to_dict()
-    ok = res.converged and all(lg["tmin_chained_n"] <= res.tmax_n for lg in res.legs) and (legs is not None or res.feasible)
+    if legs is None:
+        ok = res.feasible
+    else:
+        ok = all(lg["thrust_chained_n"] is not None and lg["thrust_chained_n"] <= res.tmax_n for lg in res.legs)
     if args.json:
         print(json.dumps(out))
         return 0 if ok else 1
@@ -209,7 +212,8 @@ def _tour(args) -> int:
         b0, b1 = lg["bodies"]
         days = lg["mjdf"] - lg["mjd0"]
         if lg["tmin_chained_n"] is None:
-            print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjd0']:11.3f} {days:7.2f} {lg['revs']:4d}  not converged: {lg['message']}")
+            bound = "" if lg["thrust_chained_n"] is None else f" (flown by the OM trajectory with {lg['thrust_chained_n']:.5f} N)"
+            print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjd0']:11.3f} {days:7.2f} {lg['revs']:4d}  not converged{bound}: {lg['message']}")
             continue
         br = "" if lg["om_lower_n"] is None else f"[{lg['om_lower_n']:.4f}, {lg['om_upper_n']:.4f}]"
         flag = "  > Tmax" if lg["tmin_chained_n"] > res.tmax_n else ""
@@ -221,7 +225,9 @@ def _tour(args) -> int:
         if legs is None:
             print("the legs together fly the tour with this thrust: " + ("feasible" if res.feasible else "not shown feasible"))
     else:
-        print("some leg did not converge: the tour is not shown feasible")
+        mxs = out["max_thrust_shown_N"]
+        print("some leg did not converge" + ("" if mxs is None else f"; with the OM bound there the largest thrust is {mxs:.5f} N")
+              + (": the tour is " + ("feasible" if res.feasible else "not shown feasible") if legs is None else ""))
     return 0 if ok else 1
 
 

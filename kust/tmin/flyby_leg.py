@@ -39,7 +39,7 @@ from .. import shooting as SH
 from . import dynamics as D
 from .equinoctial import cartesian_to_mee
 from .problem import LegSpec, Problem, Shooter
-from .solve import om_costate_profile, solve_tmin
+from .solve import _leg_result, solve_tmin
 
 MAX_STEPS = 20000
 """Integration step budget per trajectory (as ``kust.tmin.leg``)."""
@@ -68,6 +68,8 @@ class OmBounds:
     upper_n: float
     rms_accel_kms2: float
     max_accel_kms2: float
+    upper_final_mass_kg: float
+    """Mass at arrival when the OM trajectory itself is flown (thrust m(t) |a(t)|): m0 exp(-int |a| dt / c)."""
 
 
 @dataclass(frozen=True)
@@ -124,13 +126,13 @@ class LegFamily:
 
 
 class FamilySystem:
-    """The OM problem of ``LegFamily.leg(u)`` as a ``kust.shooting.System`` in (z, u): df/du by central
+    """The OM (or, with ``mode``, the Tmin) problem of ``LegFamily.leg(u)`` as a ``kust.shooting.System`` in (z, u): df/du by central
     differences (the end states are not analytic functions of u in the element conversion)."""
 
     H_U = 1e-6
 
-    def __init__(self, family: LegFamily, rtol, max_steps):
-        self.family, self.rtol, self.max_steps = family, rtol, max_steps
+    def __init__(self, family: LegFamily, rtol, max_steps, mode=D.MODE_OM):
+        self.family, self.rtol, self.max_steps, self.mode = family, rtol, max_steps, mode
         self.last_status = 0
         self.n_integrations = 0
         self._cache = {}
@@ -140,7 +142,7 @@ class FamilySystem:
         if sh is None:
             if len(self._cache) > 8:
                 self._cache.clear()
-            sh = Shooter(Problem(self.family.leg(u), mode=D.MODE_OM, rtol=self.rtol, atol=self.rtol, max_steps=self.max_steps))
+            sh = Shooter(Problem(self.family.leg(u), mode=self.mode, rtol=self.rtol, atol=self.rtol, max_steps=self.max_steps))
             self._cache[u] = sh
         return sh
 
@@ -168,9 +170,42 @@ class FamilySystem:
         return f, J, (fp - fm) / (2 * h)
 
 
+N_SAMPLES = 129
+"""Points along the leg (uniform in the angle K) at which the OM acceleration is sampled for ``om_bounds``."""
+
+
+def om_profile(shooter: Shooter, z, n=N_SAMPLES):
+    """(t, |a|) of the OM solution z at n points uniform in K, scaled units: the states at K_k = K_f k/(n-1)
+    integrated from the start in parallel (the integrator's own points are too sparse on a short leg)."""
+    Z = np.tile(np.asarray(z, dtype=complex), (n, 1))
+    Y0, Kf, _, _ = shooter._initial(Z)
+    K = Kf * np.linspace(0.0, 1.0, n)
+    K[0] = 1e-12 * Kf[0]
+    Yf = np.zeros_like(Y0)
+    H0 = np.zeros(n, dtype=complex)
+    Hf = np.zeros(n, dtype=complex)
+    info = np.zeros((n, 3), dtype=np.int64)
+    prob = shooter.prob
+    D.shoot_batch(Y0, K.astype(complex), np.zeros(n, dtype=complex), shooter.par, shooter.sc.eph, prob.rtol, prob.atol, 1e-4,
+                  prob.max_steps, Yf, H0, Hf, info)
+    Y = Yf.real
+    p, ex, ey, ix, iy, lk = (Y[:, j] for j in range(6))
+    L = K.real + lk
+    cl, sl = np.cos(L), np.sin(L)
+    q = 1 + ex * cl + ey * sl
+    s2 = 1 + ix**2 + iy**2
+    xi = ix * sl - iy * cl
+    pp, pex, pey, pix, piy, plk = (Y[:, 8 + j] for j in range(6))
+    At = 2 * p * pp + ((q + 1) * cl + ex) * pex + ((q + 1) * sl + ey) * pey
+    Ar = q * (sl * pex - cl * pey)
+    An = xi * (-ey * pex + ex * pey + plk) + 0.5 * s2 * (cl * pix + sl * piy)
+    return Y[:, D.I_T], np.sqrt(p) / q * np.sqrt(Ar**2 + At**2 + An**2)
+
+
 def om_bounds(shooter: Shooter, z, m0, c_kms) -> OmBounds:
-    """The OM bracket of T_min (module docstring) from an OM solution z of ``shooter``'s leg."""
-    _, t, a = om_costate_profile(shooter, z, 0.0)
+    """The OM bracket of T_min (module docstring) from an OM solution z of ``shooter``'s leg; the
+    acceleration sampled at ``N_SAMPLES`` points (so the upper bound is as good as that sampling)."""
+    t, a = om_profile(shooter, z)
     sc = shooter.sc
     accel_unit = sc.du / sc.tu**2  # km/s^2
     dt = float(t[-1] - t[0])
@@ -178,7 +213,8 @@ def om_bounds(shooter: Shooter, z, m0, c_kms) -> OmBounds:
     amax = float(np.max(a)) * accel_unit
     tau = dt * sc.tu
     lower = m0 * rms / (1.0 + tau * rms / c_kms) * 1000.0
-    return OmBounds(lower, m0 * amax * 1000.0, rms, amax)
+    dv = float(np.trapezoid(a, t)) * sc.vu
+    return OmBounds(lower, m0 * amax * 1000.0, rms, amax, m0 * math.exp(-dv / c_kms))
 
 
 def solve_flyby_leg(r0, v0, rf, vf, tof_s, v_dep, v_arr, revs, m0=C.GTOC4_M0_KG, c_kms=C.GTOC4_C_KMS, mu=C.MU_SUN,
@@ -211,6 +247,49 @@ def solve_flyby_leg(r0, v0, rf, vf, tof_s, v_dep, v_arr, revs, m0=C.GTOC4_M0_KG,
     sh_om = Shooter(Problem(leg, mode=D.MODE_OM, rtol=RTOL, atol=RTOL, max_steps=max_steps))
     bounds = om_bounds(sh_om, path.x, m0, c_kms)
     res = solve_tmin(leg, sp=0.0, rtol=RTOL, max_steps=max_steps, om=(path.x, ()))
+    n_new, n_int2 = res.n_newton, res.n_integrations
+    res_msg = res.message
+    for target in [a for a in AMPLIFY_TO_N if not res.success and 0 < bounds.upper_n < a]:
+        amp = _amplified(fam, path.x, target / bounds.upper_n, max_steps, max_path_steps)
+        n_new += amp[2]
+        n_int2 += amp[3]
+        if amp[0] is not None:
+            return done(STATUS_CONVERGED, f"converged (Tmin continued in u from u = {amp[1]:.4g})", amp[0].thrust_n, amp[0].final_mass_kg,
+                        bounds, n_new, n_int2)
+        res_msg += f"; from u = {amp[1]:.4g}: {amp[4]}"
     if not res.success:
-        return done(STATUS_TMIN_FAILED, res.message, bounds=bounds, extra_newton=res.n_newton, extra_int=res.n_integrations)
-    return done(STATUS_CONVERGED, "converged", res.thrust_n, res.final_mass_kg, bounds, res.n_newton, res.n_integrations)
+        return done(STATUS_TMIN_FAILED, res_msg, bounds=bounds, extra_newton=n_new, extra_int=n_int2)
+    return done(STATUS_CONVERGED, "converged", res.thrust_n, res.final_mass_kg, bounds, n_new, n_int2)
+
+
+AMPLIFY_TO_N = (0.5, 2.0)
+"""Thrusts (N, roughly: the OM upper bound) of the amplified legs the fallback of ``_amplified`` tries in turn."""
+
+
+def _amplified(fam: LegFamily, z_om, k, max_steps, max_path_steps):
+    """Fallback when the Tmin homotopy fails at u = 1 (seen on legs needing a few mN, whose Tmin residuals
+    are small beside the path tolerances): the OM solution continued to u = k > 1 (end-velocity changes k
+    times larger, T_min about k times larger), the Tmin problem solved there, and its solution continued in
+    u back to 1. Returns (LegResult or None, k, Newton iterations, integrations, message)."""
+    k = min(max(k, 2.0), 1e4)
+    co = FamilySystem(fam, RTOL_PATH, max_steps)
+    p = SH.continuation(co, z_om, 1.0, k, homotopy=False, tol_path=1e-8, tol=1e-10, dstep0=0.25, dstep_max=1.0, chord_iter=CHORD_ITER,
+                        stage="om/u", max_steps=max_path_steps, polish=FamilySystem(fam, RTOL, max_steps))
+    nn = sum(1 for h in p.history if h.iteration > 0)
+    if not p.success:
+        return None, k, nn, co.n_integrations, "OM continuation to the amplified leg: " + p.message
+    r = solve_tmin(fam.leg(k), sp=0.0, rtol=RTOL, max_steps=max_steps, om=(p.x, ()))
+    nn += r.n_newton
+    ni = co.n_integrations + r.n_integrations
+    if not r.success:
+        return None, k, nn, ni, "Tmin at the amplified leg: " + r.message
+    tco = FamilySystem(fam, RTOL_PATH, max_steps, D.MODE_TMIN)
+    fine = FamilySystem(fam, RTOL, max_steps, D.MODE_TMIN)
+    b = SH.continuation(tco, np.array(r.z), k, 1.0, homotopy=False, tol_path=1e-8, tol=1e-10, dstep0=0.25, dstep_max=1.0,
+                        chord_iter=CHORD_ITER, stage="tmin/u", max_steps=max_path_steps, polish=fine)
+    nn += sum(1 for h in b.history if h.iteration > 0)
+    ni += tco.n_integrations + fine.n_integrations
+    if not b.success:
+        return None, k, nn, ni, "Tmin continuation back to u = 1: " + b.message
+    sh = fine.shooter(1.0)
+    return _leg_result(sh, b.x, 0, "converged", list(b.history), b.n_steps, 0.0), k, nn, ni, "converged"

@@ -69,7 +69,9 @@ def leg_task(params: dict) -> dict:
     the least T_min kept), and optional ``m0_kg``, ``c_kms``, ``tmax_n``; other keys (``index``, ``bodies``)
     are copied to the result. Returns {``tmin_n``, ``status`` (0 converged, 1 OM stage failed, 2 Tmin stage
     failed, 3 ballistic), ``message``, ``revs``, ``branch``, ``final_mass_kg``, ``om_lower_n``,
-    ``om_upper_n``, ``m0_kg``, ``seconds``, ``newton_iterations`` (all tries), ``tries`` (one entry per arc)}."""
+    ``om_upper_n``, ``thrust_n`` with ``thrust_final_mass_kg`` and ``thrust_source`` (the thrust the leg is
+    shown to fly with: T_min, or when only the OM stage converged the OM upper bound, "om", its maximum
+    acceleration sampled at ``flyby_leg.N_SAMPLES`` points), ``m0_kg``, ``seconds``, ``newton_iterations`` (all tries), ``tries`` (one entry per arc)}."""
     t0 = time.perf_counter()
     r0, v0, rf, vf = (_vec3(params, k) for k in ("r0", "v0", "rf", "vf"))
     mjd0, mjdf = float(params["mjd0"]), float(params["mjdf"])
@@ -85,19 +87,28 @@ def leg_task(params: dict) -> dict:
     for arc in arcs:
         res = solve_flyby_leg(r0, v0, rf, vf, (mjdf - mjd0) * C.DAY, _vec3(arc, "v_dep"), _vec3(arc, "v_arr"), int(arc["revs"]), m0, c)
         tries.append({"revs": res.revs, "branch": arc.get("branch", ""), "status": res.status, "message": res.message,
-                      "tmin_n": res.tmin_n if res.success else None, "seconds": res.seconds, "newton_iterations": res.newton_iterations})
+                      "tmin_n": res.tmin_n if res.success else None, "seconds": res.seconds, "newton_iterations": res.newton_iterations,
+                      "path_steps": res.path_steps, "result": res})
         if res.success and (best is None or res.tmin_n < best[0].tmin_n):
             best = (res, arc)
     out = {k: params[k] for k in ("index", "bodies", "mjd0", "mjdf") if k in params}
     if best is None:
         first = tries[0]
+        res = first.pop("result")
+        b = res.bounds
         out.update({"tmin_n": None, "status": first["status"], "message": "; ".join(t["message"] for t in tries), "revs": first["revs"],
-                    "branch": first["branch"], "final_mass_kg": None, "om_lower_n": None, "om_upper_n": None})
+                    "branch": first["branch"], "final_mass_kg": None,
+                    "om_lower_n": b.lower_n if b else None, "om_upper_n": b.upper_n if b else None,
+                    "thrust_n": b.upper_n if b else None, "thrust_final_mass_kg": b.upper_final_mass_kg if b else None,
+                    "thrust_source": "om" if b else None})
     else:
         res, arc = best
+        b = res.bounds
         out.update({"tmin_n": res.tmin_n, "status": res.status, "message": res.message, "revs": res.revs, "branch": arc.get("branch", ""),
-                    "final_mass_kg": res.final_mass_kg,
-                    "om_lower_n": res.bounds.lower_n if res.bounds else None, "om_upper_n": res.bounds.upper_n if res.bounds else None})
+                    "final_mass_kg": res.final_mass_kg, "om_lower_n": b.lower_n if b else None, "om_upper_n": b.upper_n if b else None,
+                    "thrust_n": res.tmin_n, "thrust_final_mass_kg": res.final_mass_kg, "thrust_source": "tmin"})
+    for t in tries:
+        t.pop("result", None)
     out.update({"m0_kg": m0, "seconds": time.perf_counter() - t0, "tries": tries,
                 "newton_iterations": sum(t["newton_iterations"] for t in tries)})
     return out
@@ -178,8 +189,9 @@ class TourTmin:
     """Per-leg results (``leg_task`` dicts, with ``tmin_chained_n`` and ``mass0_kg`` added) and the verdict.
 
     max_tmin_n: the largest chained T_min over the legs (nan if some leg did not converge); feasible: every
-    leg converged, max_tmin_n <= tmax_n and the final chained mass >= the dry mass (then the tour is
-    flyable: module docstring); share: the impulse split used."""
+    leg has a thrust it is shown to fly with (T_min, or the OM bound where only OM converged), the largest
+    chained one (``extra["max_thrust_shown_N"]``) <= tmax_n, and the final chained mass >= the dry mass
+    (then the tour is flyable: module docstring); share: the impulse split used."""
 
     source: str
     share: float
@@ -207,13 +219,14 @@ class TourTmin:
         return clean({"tour": self.source, "share": self.share, "tmax_N": self.tmax_n, "converged": self.converged,
                       "feasible": self.feasible, "max_tmin_N": self.max_tmin_n, "max_tmin_ref_N": self.max_tmin_ref_n,
                       "worst_leg": worst["index"] if worst else None, "final_mass_kg": self.final_mass_kg,
+                      "max_thrust_shown_N": self.extra.get("max_thrust_shown_N"),
                       "legs_above": [lg["index"] for lg in self.legs if lg["tmin_chained_n"] is not None and lg["tmin_chained_n"] > self.tmax_n],
                       "seconds": self.seconds, "legs": [{k: v for k, v in lg.items() if k not in ("r0", "v0", "rf", "vf", "arcs")} for lg in self.legs]})
 
 
 def chain_masses(results, m0_kg) -> list:
-    """Add ``mass0_kg`` and ``tmin_chained_n`` to ``leg_task`` results (in leg order): each leg flown at
-    its own T_min from the mass the earlier legs left (T_min and the mass used scale with the starting
+    """Add ``mass0_kg``, ``tmin_chained_n`` and ``thrust_chained_n`` to ``leg_task`` results (in leg
+    order): each leg flown at its own ``thrust_n`` (T_min, or the OM bound) from the mass the earlier legs left (T_min and the mass used scale with the starting
     mass). After a leg without a result the mass is carried on unchanged (an upper bound, so later
     chained figures stay sufficient). Returns new dicts."""
     m = float(m0_kg)
@@ -222,11 +235,12 @@ def chain_masses(results, m0_kg) -> list:
         d = dict(res)
         d["mass0_kg"] = m
         k = m / float(res["m0_kg"])
-        if res["tmin_n"] is not None:
-            d["tmin_chained_n"] = res["tmin_n"] * k
-            m = res["final_mass_kg"] * k
+        d["tmin_chained_n"] = res["tmin_n"] * k if res["tmin_n"] is not None else None
+        if res.get("thrust_n") is not None:
+            d["thrust_chained_n"] = res["thrust_n"] * k
+            m = res["thrust_final_mass_kg"] * k
         else:
-            d["tmin_chained_n"] = None
+            d["thrust_chained_n"] = None
         out.append(d)
     return out
 
@@ -251,7 +265,11 @@ def tour_leg_tmin(tour, share=0.0, legs=None, m0=None, isp=None, tmax=None, max_
     conv = all(r["tmin_n"] is not None for r in chained)
     mx = max((r["tmin_chained_n"] for r in chained), default=0.0) if conv else math.nan
     mx_ref = max((r["tmin_n"] for r in chained), default=0.0) if conv else math.nan
-    mf = chained[-1]["final_mass_kg"] * chained[-1]["mass0_kg"] / chained[-1]["m0_kg"] if conv and chained else math.nan
+    shown = all(r["thrust_chained_n"] is not None for r in chained)
+    mx_shown = max((r["thrust_chained_n"] for r in chained), default=0.0) if shown else math.nan
+    last = chained[-1] if chained else None
+    mf = last["thrust_final_mass_kg"] * last["mass0_kg"] / last["m0_kg"] if shown and last else math.nan
     complete = legs is None
-    feasible = bool(conv and complete and mx <= tmaxv and mf >= C.GTOC4_MDRY_KG)
-    return TourTmin(tour.source, float(share), tmaxv, tuple(chained), mx, mx_ref, mf, conv, feasible, time.perf_counter() - t0)
+    feasible = bool(shown and complete and mx_shown <= tmaxv and mf >= C.GTOC4_MDRY_KG)
+    return TourTmin(tour.source, float(share), tmaxv, tuple(chained), mx, mx_ref, mf, conv, feasible, time.perf_counter() - t0,
+                    {"max_thrust_shown_N": mx_shown})
