@@ -22,6 +22,8 @@ Modules:
 - ``solver``      the names above under their first module, and Newton/continuation with tuple returns
 - ``lunar``       the Earth -> EML1 -> lunar orbit example
 - ``leg``         unperturbed heliocentric leg between fixed states and epochs (`kust tmin leg`)
+- ``flyby_leg``   a tour leg with given end velocities, reached from its Lambert arc (OM continuation in u)
+- ``tour_legs``   every leg of a tour with the velocities it implies, ``leg_task`` (`kust tmin tour`)
 - ``analytic``    the quasi-circular spiral check
-- ``cli``         `kust tmin eml1|lunar|leg`
+- ``cli``         `kust tmin eml1|lunar|leg|tour|halo`
 """

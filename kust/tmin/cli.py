@@ -222,6 +222,8 @@ def _tour(args) -> int:
     if res.converged:
         print(f"largest Tmin {out['max_tmin_N']:.5f} N (leg {out['worst_leg']}; {out['max_tmin_ref_N']:.5f} N at the initial mass), "
               f"{len(out['legs_above'])} legs above {res.tmax_n} N, final mass {res.final_mass_kg:.1f} kg, {res.seconds:.1f} s")
+        if out["below_dry_mass_from_leg"] is not None:
+            print(f"  the chained mass is below the dry mass from leg {out['below_dry_mass_from_leg']} on: read the Tmin column (initial mass)")
         if legs is None:
             print("the legs together fly the tour with this thrust: " + ("feasible" if res.feasible else "not shown feasible"))
     else:

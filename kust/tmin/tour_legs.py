@@ -220,6 +220,7 @@ class TourTmin:
                       "feasible": self.feasible, "max_tmin_N": self.max_tmin_n, "max_tmin_ref_N": self.max_tmin_ref_n,
                       "worst_leg": worst["index"] if worst else None, "final_mass_kg": self.final_mass_kg,
                       "max_thrust_shown_N": self.extra.get("max_thrust_shown_N"),
+                      "below_dry_mass_from_leg": next((lg["index"] for lg in self.legs if lg["mass0_kg"] < C.GTOC4_MDRY_KG), None),
                       "legs_above": [lg["index"] for lg in self.legs if lg["tmin_chained_n"] is not None and lg["tmin_chained_n"] > self.tmax_n],
                       "seconds": self.seconds, "legs": [{k: v for k, v in lg.items() if k not in ("r0", "v0", "rf", "vf", "arcs")} for lg in self.legs]})
 
