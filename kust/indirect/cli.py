@@ -8,6 +8,9 @@ from pathlib import Path
 
 from ..errors import InputError
 
+STAGES_FILE = "stages.json"
+STAGES_FORMAT = "kust.stages/1"
+
 
 def register(parser):
     """Convert an impulsive GTOC4 tour (kust.tour/1) to a bounded-thrust trajectory by the indirect method
@@ -27,6 +30,8 @@ def register(parser):
                         help="then continue s to this value, towards the least-propellant bang-bang law (default 6; 0: no fuel stage)")
     parser.add_argument("--max-drops", type=int, default=8, metavar="N", help="most flybys the conversion may drop (default 8)")
     parser.add_argument("--history", metavar="FILE.jsonl", help="write every Newton and continuation step, one JSON object per line")
+    parser.add_argument("--no-stages", action="store_true",
+                        help=f"do not write {STAGES_FILE} (the thrust profile at the end of every continuation stage) into DIR")
     parser.add_argument("--force", action="store_true", help="overwrite an existing solution directory")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(func=_shoot)
@@ -55,13 +60,16 @@ def _shoot(args) -> int:
     if out.exists() and any(out.iterdir()) and not args.force:
         raise InputError(f"--out: {out} exists and is not empty (use --force to overwrite)")
     tour = check_bodies(read_tour(path))
+    if args.history:
+        Path(args.history).parent.mkdir(parents=True, exist_ok=True)
     hist = open(args.history, "w") if args.history else None
     try:
         def on_step(step):
             if hist is not None:
                 hist.write(json.dumps({k: v for k, v in step.as_dict().items() if k != "unknowns"}) + "\n")
 
-        conv = convert_tour(tour, law=args.law, s_final=args.s_final, s_fuel=args.s_fuel or None, max_drops=args.max_drops, on_step=on_step)
+        conv = convert_tour(tour, law=args.law, s_final=args.s_final, s_fuel=args.s_fuel or None, max_drops=args.max_drops, on_step=on_step,
+                            stage_profiles=not args.no_stages)
     finally:
         if hist is not None:
             hist.close()
@@ -75,6 +83,8 @@ def _shoot(args) -> int:
     report = validate_solution(out)
     summary["validation"] = report.as_dict()
     write_solution(out, rows, summary)
+    if not args.no_stages:
+        write_stages(out / STAGES_FILE, conv)
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         print()
@@ -87,6 +97,18 @@ def _shoot(args) -> int:
         print(f"  written to {out}")
         print(report.format())
     return 0 if report.ok else 1
+
+
+def write_stages(path, conv) -> Path:
+    """Write the per-stage thrust profiles of a conversion (``Conversion.stage_profiles``) as
+    ``{"format": "kust.stages/1", "tmax_n", "stages": [{"stage", "param", "tau", "law", "gamma", "s", "attempt",
+    "t_mjd": [...], "thrust_n": [...]}, ...]}``; the last attempt is the tour that was flown."""
+    from .. import constants as C
+
+    path = Path(path)
+    doc = {"format": STAGES_FORMAT, "tmax_n": C.GTOC4_TMAX_N, "stages": list(conv.stage_profiles)}
+    path.write_text(json.dumps(doc, allow_nan=False) + "\n")
+    return path
 
 
 def _print_stages(conv):

@@ -67,6 +67,8 @@ THRUST_INTERP_TOL_N = 3e-5
 halved: a thrust error dT over 0.25 d moves the velocity by about dT/m * 21600 s, 1.3e-6 km/s at 500 kg, a
 tenth of the file's velocity tolerance."""
 ROW_REFINE_LEVELS = 3
+PROFILE_POINTS_PER_ARC = 24
+"""Samples per arc of a stage's thrust profile (``convert_tour(stage_profiles=True)``)."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,9 @@ class Conversion:
     z: np.ndarray | None = field(default=None, repr=False, compare=False)
     spec: bvp.TourSpec | None = field(default=None, repr=False, compare=False)
     settings: bvp.Settings | None = field(default=None, repr=False, compare=False)
+    stage_profiles: tuple = field(default=(), repr=False, compare=False)
+    """With ``convert_tour(stage_profiles=True)``: the thrust magnitude sampled at the end of every completed
+    stage, dicts of :func:`thrust_profile` with ``attempt`` (the number of flybys dropped before it)."""
 
     @property
     def flybys(self) -> int:
@@ -133,12 +138,14 @@ class Conversion:
 
 
 class _Progress:
-    """Counts over all stages and the optional step callback."""
+    """Counts over all stages, the optional step callback and the optional per-stage thrust profiles."""
 
-    def __init__(self, on_step, history):
+    def __init__(self, on_step, history, profiles=None):
         self.on_step = on_step
         self.history = history
         self.integration_s = 0.0
+        self.profiles = profiles  # a list to append thrust profiles to, or None
+        self.attempt = 0
 
     def append(self, step):
         """Called by the solvers for every step as it is taken (the solvers' ``history``)."""
@@ -186,12 +193,38 @@ def _run_stage(name, problem, z, p0, p1, progress, tol, **kw):
         counts = [counts[0] + again.n_steps, counts[1] + again.nfev, counts[2] + again.njev]
         if again.success or float(again.param) > float(res.param):
             res = again
+    if res.success and progress.profiles is not None:
+        progress.profiles.append({**thrust_profile(problem, res.x, p1, name), "attempt": progress.attempt})
     progress.absorb(problem)
     progress.absorb(polish)
     out = StageOutcome(name, problem.settings.param, p0, p1, float(res.param), bool(res.success), int(counts[0]),
                        sum(1 for s in hist if s.iteration > 0), int(counts[1]), int(counts[2]), res.message,
                        time.perf_counter() - t0)
     return res, out
+
+
+def thrust_profile(problem: bvp.MultipointProblem, z, param: float, stage: str = "", n_per_arc=PROFILE_POINTS_PER_ARC) -> dict:
+    """The thrust magnitude along the trajectory of ``z`` with the continuation parameter at ``param``:
+    {"stage", "param", "tau" (its value), "law", "gamma" (None for the quadratic law), "s", "t_mjd" [],
+    "thrust_n" []}, ``n_per_arc`` samples per arc (each arc's last sample is the next one's first)."""
+    st = problem.settings.with_param(param)
+    saved = problem.settings
+    problem.settings = st
+    try:
+        ts, tn = [], []
+        for j in range(len(problem.layout.nodes)):
+            ta, _ = problem.node_time(z, j)
+            tb, _ = problem.arc_end_time(z, j)
+            t = np.linspace(float(ta), float(tb), n_per_arc)
+            y = _arc_rows(problem, z, j, t)
+            ts.append(problem.spec.t_ref_mjd + t * D.TU_DAYS)
+            tn.append(np.linalg.norm(D.thrust_newtons(y, st.law, st.beta, st.s), axis=1))
+    finally:
+        problem.settings = saved
+    law = {D.LAW_ARCTAN: "arctan", D.LAW_LOGCOS: "logcos"}.get(st.law, "quadratic")
+    return {"stage": stage, "param": st.param, "tau": float(param), "law": law,
+            "gamma": 1.0 / st.beta if law != "quadratic" and st.beta else None, "s": float(st.s),
+            "t_mjd": [float(x) for x in np.concatenate(ts)], "thrust_n": [float(x) for x in np.concatenate(tn)]}
 
 
 def res_max(problem, z, param):
@@ -297,7 +330,7 @@ def _without(tour: Tour, i: int) -> Tour:
 
 
 def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, max_drops=8, max_arc_days=MAX_ARC_DAYS, tol=1e-9,
-                 free_launch_direction=True, on_step=None, table=None, max_steps=200) -> Conversion:
+                 free_launch_direction=True, on_step=None, table=None, max_steps=200, stage_profiles=False) -> Conversion:
     """Convert ``tour`` to a bounded-thrust trajectory (module docstring). Never raises on a tour that cannot
     be flown: the result says how far it got.
 
@@ -305,7 +338,9 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
     (the optimal law of the log-cos functional: acceleration Tmax/m0 gamma arctan(rho/gamma), gamma -> 2/pi;
     no s stage; T <= Tmax m/m0, so it keeps more margin than needed once propellant is spent).
     s_fuel: after s_final, a ``fuel`` stage continues s further (None: none); the law approaches the
-    bang-bang control of least propellant, and a fuel stage that fails keeps the solution at s_final."""
+    bang-bang control of least propellant, and a fuel stage that fails keeps the solution at s_final.
+    stage_profiles: keep the thrust magnitude sampled at the end of every completed stage
+    (``Conversion.stage_profiles``; a few integrations per stage)."""
     if law not in ("arctan", "logcos"):
         raise ValueError(f"law: expected 'arctan' or 'logcos', got {law!r}")
     bounded = D.LAW_ARCTAN if law == "arctan" else D.LAW_LOGCOS
@@ -314,7 +349,8 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
     t_start = time.perf_counter()
     table = table or Bd.gtoc4_with_earth()
     history: list[Step] = []
-    progress = _Progress(on_step, history)
+    profiles: list[dict] | None = [] if stage_profiles else None
+    progress = _Progress(on_step, history, profiles)
     stages: list[StageOutcome] = []
     dropped: list[Drop] = []
     K_before = len(tour.events)
@@ -332,7 +368,7 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
         return Conversion(success, status, message, current, K_before, len(current.events), events, launch_mjd, vinf, mass,
                           imp_mass, tuple(dropped), tuple(stages), tuple(history), nit, nfev, njev,
                           time.perf_counter() - t_start, progress.integration_s, tmax, z, spec,
-                          problem.settings if problem is not None else None)
+                          problem.settings if problem is not None else None, tuple(profiles or ()))
 
     while True:
         spec, z, ev = tour_spec(current, max_arc_days=max_arc_days, table=table)
@@ -364,6 +400,8 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
             if res.success and float(np.linalg.norm(w)) <= spec.vinf_max:
                 spec, z, eta = spec_f, res.x, 1.0
             elif res.success:
+                if profiles:
+                    profiles.pop()  # the stage's solution is not kept
                 out = replace(out, success=False, message=f"the free launch |v_inf| {np.linalg.norm(w) * D.VU_KMS:.4f} km/s "
                                                           f"exceeds the bound: the tour's v_inf is kept")
             stages.append(out)
@@ -408,6 +446,7 @@ def convert_tour(tour: Tour, *, law="arctan", s_final=S_FINAL, s_fuel=S_FUEL, ma
                             f"{demand[leg - 1]:.3g}); dropping {ev_drop.body} costs the impulsive tour least (total dv "
                             f"{opt.total_dv_kms:.4f} km/s)"))
         current = opt.tour
+        progress.attempt = len(dropped)
 
 
 def _sharpen(spec, prob, z, eta, s_final, s_fuel, progress, tol, max_steps, stages):

@@ -102,3 +102,36 @@ def test_logcos_law_converts_and_validates(tmp_path):
     assert np.all(np.linalg.norm(rows[:, 8:11], axis=1) <= 0.135 * rows[:, 7] / 1500 * (1 + 1e-9))
     write_solution(tmp_path, rows, solution_summary(conv))
     assert validate_solution(tmp_path).ok
+
+
+def test_stage_profiles_follow_the_continuation(converted):
+    tour, plain, _ = converted
+    assert plain.stage_profiles == ()  # off by default
+    conv = convert_tour(tour, stage_profiles=True)
+    assert conv.success, conv.message
+    prof = conv.stage_profiles
+    assert [p["stage"] for p in prof] == [s.name for s in conv.stages if s.success and s.name != "relax"]
+    assert {p["attempt"] for p in prof} == {0}
+    eps, last = prof[0], prof[-1]
+    assert eps["law"] == "quadratic" and eps["gamma"] is None
+    assert last["law"] == "arctan" and last["gamma"] == pytest.approx(2 / np.pi) and last["s"] == conv.settings.s
+    for p in prof:
+        t = np.asarray(p["t_mjd"])
+        assert len(t) == len(p["thrust_n"]) > 10 and np.all(np.diff(t) >= 0)
+        assert t[0] == pytest.approx(conv.launch_mjd) and t[-1] == pytest.approx(conv.events[-1].mjd)
+    # the last stage's profile is the written trajectory's thrust: its peak is the conversion's largest thrust
+    assert max(last["thrust_n"]) == pytest.approx(conv.max_thrust_n, rel=2e-2)
+    assert max(last["thrust_n"]) < 0.135
+    # the bounded stages stay below Tmax; the profiles differ from stage to stage
+    assert all(max(p["thrust_n"]) < 0.135 for p in prof if p["law"] == "arctan")
+    assert len({round(max(p["thrust_n"]), 6) for p in prof}) == len(prof)
+
+
+def test_shoot_writes_history_and_stages_into_a_new_directory(tmp_path):
+    out = tmp_path / "run"
+    assert main(["shoot", "--example", "lowthrust", "--out", str(out), "--history", str(out / "history.jsonl")]) == 0
+    doc = json.loads((out / "stages.json").read_text())
+    assert doc["format"] == "kust.stages/1" and doc["tmax_n"] == 0.135
+    assert [s["stage"] for s in doc["stages"]][-1] == "fuel"
+    steps = [json.loads(ln) for ln in (out / "history.jsonl").read_text().splitlines()]
+    assert steps and {"stage", "tau", "iteration", "residual_norm", "residual_max", "step"} <= set(steps[0])
