@@ -261,7 +261,7 @@ def _section_events(p, events):
 
 
 def _section_validation(p, report):
-    verdict = "every rule passes" if report.ok else f"{len(report.failed)} rule(s) fail: {', '.join(r.name for r in report.failed)}"
+    verdict = "every rule passes" if report.ok else f"{len(report.failed)} rule(s) fail: {', '.join(report.failed)}"
     p.set("/validation/ok", bool(report.ok))
     p.add(f'<h2>Validation</h2><p class="{"pass" if report.ok else "fail"}" data-key="/validation/ok" '
           f'data-value="{str(report.ok).lower()}">{_e(verdict)}</p>')
