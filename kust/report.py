@@ -26,7 +26,7 @@ from . import constants as C
 from .errors import InputError
 
 REPORT = "report.html"
-FORMATS = {"kg": "{:.3f}", "mjd": "{:.4f}", "days": "{:.3f}", "N": "{:.5f}", "km": "{:.3f}", "km/s": "{:.4f}",
+FORMATS = {"kg": "{:.3f}", "mjd": "{:.4f}", "days": "{:.3f}", "N": "{:.5f}", "km": "{:.4g}", "km/s": "{:.4f}",
            "s": "{:.2f}", "count": "{:d}"}
 """How each kind of number is written on the page (always the same way for the same unit)."""
 PLOT_CAPTIONS = {
