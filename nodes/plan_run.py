@@ -179,6 +179,10 @@ class PlanRun:
             path = os.path.join(out_dir, "solution")
             write_solution(path, data["rows"], data["summary"])
             self._outputs["solution"] = path
+            if data.get("stage_profiles"):
+                from kust.indirect.cli import write_stage_profiles
+
+                write_stage_profiles(os.path.join(path, "stages.json"), data["stage_profiles"])
 
 
 def _write_json(path: str, doc: dict) -> None:

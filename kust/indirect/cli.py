@@ -103,10 +103,15 @@ def write_stages(path, conv) -> Path:
     """Write the per-stage thrust profiles of a conversion (``Conversion.stage_profiles``) as
     ``{"format": "kust.stages/1", "tmax_n", "stages": [{"stage", "param", "tau", "law", "gamma", "s", "attempt",
     "t_mjd": [...], "thrust_n": [...]}, ...]}``; the last attempt is the tour that was flown."""
+    return write_stage_profiles(path, conv.stage_profiles)
+
+
+def write_stage_profiles(path, profiles) -> Path:
+    """The ``kust.stages/1`` file of a list of per-stage thrust profiles (see :func:`write_stages`)."""
     from .. import constants as C
 
     path = Path(path)
-    doc = {"format": STAGES_FORMAT, "tmax_n": C.GTOC4_TMAX_N, "stages": list(conv.stage_profiles)}
+    doc = {"format": STAGES_FORMAT, "tmax_n": C.GTOC4_TMAX_N, "stages": list(profiles)}
     path.write_text(json.dumps(doc, allow_nan=False) + "\n")
     return path
 

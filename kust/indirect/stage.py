@@ -80,16 +80,18 @@ def run_task(params: dict, on_step=None) -> dict:
     """Convert the task's tour; returns the TaskResult data (plain JSON/msgpack values).
 
     ``converged`` says whether a trajectory came out; ``rows`` (n x 11) and ``summary`` are its solution
-    files' contents; ``validation`` the independent validator's report on them."""
+    files' contents; ``validation`` the independent validator's report on them; ``stage_profiles`` the
+    thrust sampled at the end of each continuation stage (``kust.stages/1``, for the plots)."""
     tour = tour_from_dict(params["tour"], source="shoot task")
     s_fuel = params.get("s_fuel", S_FUEL)
     conv = convert_tour(tour, s_final=float(params.get("s_final", S_FINAL)), s_fuel=None if s_fuel is None else float(s_fuel),
-                        max_drops=int(params.get("max_drops", 8)), on_step=on_step)
+                        max_drops=int(params.get("max_drops", 8)), on_step=on_step, stage_profiles=True)
     data = {"converged": bool(conv.success), "status": int(conv.status), "message": conv.message, "K": int(conv.K),
             "K_before": int(conv.K_before), "final_mass_kg": _num(conv.final_mass_kg),
             "dropped": [{"body": d.body, "mjd": d.mjd, "reason": d.reason} for d in conv.dropped],
             "stages": [{k: _num(v) if isinstance(v, float) else v for k, v in s.__dict__.items()} for s in conv.stages],
-            "newton_iterations": int(conv.nit), "wall_s": float(conv.wall_s), "rows": [], "summary": {}, "validation": {}}
+            "newton_iterations": int(conv.nit), "wall_s": float(conv.wall_s), "rows": [], "summary": {}, "validation": {},
+            "stage_profiles": _plain(_flown_profiles(conv.stage_profiles))}
     if conv.success:
         rows = solution_rows(conv)
         summary = solution_summary(conv)
@@ -97,6 +99,12 @@ def run_task(params: dict, on_step=None) -> dict:
         summary["validation"] = report.as_dict()
         data.update(rows=rows.tolist(), summary=_plain(summary), validation=_plain(report.as_dict()))
     return data
+
+
+def _flown_profiles(profiles) -> list:
+    """The per-stage thrust profiles of the tour that was flown (the last attempt, after any drops)."""
+    last = max((p.get("attempt", 0) for p in profiles), default=0)
+    return [p for p in profiles if p.get("attempt", 0) == last]
 
 
 def _num(x):
