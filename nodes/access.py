@@ -224,6 +224,109 @@ def write_auth_files(creds: Credentials, out_dir: str) -> dict:
     return paths
 
 
+# ------------------------------------------------------------------------------------------ certificates
+CERTS_FORMAT = "kust.certs/1"
+CA_COMMON_NAME = "kust run CA"
+
+
+def _write_private(path: str, data: bytes) -> None:
+    """Write ``data`` to a new file readable by its owner only (0600)."""
+    if os.path.lexists(path):
+        os.unlink(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.chmod(path, 0o600)
+
+
+def _write_public(path: str, data: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(data)
+    os.chmod(path, 0o644)
+
+
+def make_certificates(out_dir: str, nodes: dict, hosts=("localhost", "127.0.0.1"), days: int = 30,
+                      ca_common_name: str = CA_COMMON_NAME) -> dict:
+    """A run's TLS material in ``out_dir`` (made 0700): a fresh CA (``ca.pem``; its private key is never
+    written, so no one can sign another certificate for the run), and for every node of ``nodes`` (node id
+    -> role) ``<id>.pem`` and ``<id>.key`` (0600), common name = the node id (what the access-control
+    rules name). The coordinator's certificate is also the listener's: it names ``hosts`` (DNS names or IP
+    addresses the workers connect to; zenoh checks them, ``verify_name_on_connect``). ``nodes.json`` lists
+    the nodes and roles (no secret: what the coordinator's rules are built from without passwords).
+
+    Keys are ECDSA P-256, certificates valid from an hour ago for ``days`` days. Returns node id ->
+    (certificate path, key path), plus ``"ca"`` -> (ca.pem, "")."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    if not nodes or list(nodes.values()).count("coordinator") != 1:
+        raise ValueError("nodes: expected exactly one node with role coordinator")
+    for nid in nodes:
+        if not nid or any(c in nid for c in "/*$?# :") or nid in ("ca", "nodes"):
+            raise ValueError(f"node id: expected an id without '/', '*', '$', '?', '#', ':' or spaces (not 'ca'), got {nid!r}")
+    if not hosts:
+        raise ValueError("hosts: expected at least one host name or address for the coordinator's certificate")
+    if not isinstance(days, int) or days < 1:
+        raise ValueError(f"days: expected a positive whole number, got {days!r}")
+    sans = []
+    for h in hosts:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(h.strip("[]"))))
+        except ValueError:
+            if not h or any(c in h for c in " /:*"):
+                raise ValueError(f"hosts: expected a DNS name or an IP address, got {h!r}") from None
+            sans.append(x509.DNSName(h))
+    now = datetime.datetime.now(datetime.timezone.utc)
+    start, end = now - datetime.timedelta(hours=1), now + datetime.timedelta(days=days)
+
+    def name(cn):
+        return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "kust"), x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = name(ca_common_name)
+    ca_cert = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+               .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
+               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+               .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False, key_encipherment=False,
+                                            data_encipherment=False, key_agreement=False, key_cert_sign=True, crl_sign=True,
+                                            encipher_only=False, decipher_only=False), critical=True)
+               .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+               .sign(ca_key, hashes.SHA256()))
+    os.makedirs(out_dir, mode=0o700, exist_ok=True)
+    os.chmod(out_dir, 0o700)
+    ca_path = os.path.join(out_dir, "ca.pem")
+    _write_public(ca_path, ca_cert.public_bytes(serialization.Encoding.PEM))
+    out = {"ca": (ca_path, "")}
+    for nid, role in nodes.items():
+        key = ec.generate_private_key(ec.SECP256R1())
+        server = role == "coordinator"
+        b = (x509.CertificateBuilder().subject_name(name(nid)).issuer_name(ca_name).public_key(key.public_key())
+             .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
+             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+             .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False, key_encipherment=False,
+                                          data_encipherment=False, key_agreement=False, key_cert_sign=False, crl_sign=False,
+                                          encipher_only=False, decipher_only=False), critical=True)
+             .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH] if server
+                                                  else [ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+             .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False))
+        if server:
+            b = b.add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        cert = b.sign(ca_key, hashes.SHA256())
+        cert_path, key_path = os.path.join(out_dir, f"{nid}.pem"), os.path.join(out_dir, f"{nid}.key")
+        _write_public(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+        _write_private(key_path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                                   serialization.NoEncryption()))
+        out[nid] = (cert_path, key_path)
+    _write_public(os.path.join(out_dir, "nodes.json"),
+                  json.dumps({"format": CERTS_FORMAT, "nodes": dict(nodes), "hosts": list(hosts)}, indent=1).encode())
+    return out
+
+
 def main(argv=None) -> int:
     """``python -m nodes.access --run ID --node coordinator=coordinator --node screener-1=screener ... --out DIR``:
     credentials for a run spread over machines (copy each node's file to its machine only)."""
