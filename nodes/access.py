@@ -127,18 +127,29 @@ def _rule(rid, messages, flows, keys):
     return {"id": rid, "permission": "allow", "messages": list(messages), "flows": list(flows), "key_exprs": list(keys)}
 
 
-def acl_config(run_id: str, identities: dict) -> dict:
-    """zenoh's ``access_control`` section for a run (``identities``: user -> {role, cert_common_name?})."""
+def acl_config(run_id: str, identities: dict, by_user: bool = True, by_cert: bool = False) -> dict:
+    """zenoh's ``access_control`` section for a run (``identities``: user -> {role, cert_common_name?}).
+
+    Each identity is one subject: its username (``by_user``, the usrpwd login) and, with TLS client
+    certificates (``by_cert``, or when the identity names a ``cert_common_name``), its certificate's common
+    name (the identity's ``cert_common_name``, else the node id, which is what ``make_certificates`` writes).
+    zenoh matches a subject's lists as AND: a session gets an identity's rules only when it logged in as
+    that user *and* presented that node's certificate, so a worker's certificate with another node's
+    password (or the reverse) gets no rule at all, and default deny refuses everything it says."""
     R = f"kust/{run_id}"
+    if not (by_user or by_cert):
+        raise ValueError("acl_config: expected subjects by username, by certificate, or both")
     rules, subjects, policies = [], [], []
     for user, ident in sorted(identities.items()):
         role = ident["role"]
         if role == "coordinator":
             continue  # the router itself: its own messages are local
         sid = f"s-{user}"
-        subj = {"id": sid, "usernames": [user]}
-        if ident.get("cert_common_name"):
-            subj = {"id": sid, "cert_common_names": [ident["cert_common_name"]]}
+        subj = {"id": sid}
+        if by_user:
+            subj["usernames"] = [user]
+        if by_cert or ident.get("cert_common_name"):
+            subj["cert_common_names"] = [ident.get("cert_common_name") or user]
         subjects.append(subj)
         mine = []
         if role in OBSERVER_ROLES:
@@ -180,11 +191,13 @@ def apply_client_auth(conf, ident) -> None:
 
 
 class RouterAuth:
-    """The listening side: writes the dictionary to a private file, inserts usrpwd and access_control.
-    ``cleanup()`` removes the file (zenoh reads it when the session opens)."""
+    """The listening side: writes the dictionary to a private file, inserts usrpwd and access_control
+    (subjects by username and, with ``by_cert`` — TLS client certificates required — also by certificate
+    common name). ``cleanup()`` removes the file (zenoh reads it when the session opens)."""
 
-    def __init__(self, doc: dict):
+    def __init__(self, doc: dict, by_cert: bool = False):
         self.doc = doc
+        self.by_cert = by_cert
         self.dir = None
         self.path = None
 
@@ -197,7 +210,7 @@ class RouterAuth:
             fh.write(dictionary_text(ids))
         conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.doc["user"], "password": self.doc["password"],
                                                                "dictionary_file": self.path}))
-        conf.insert_json5("access_control", json.dumps(acl_config(self.doc["run_id"], ids)))
+        conf.insert_json5("access_control", json.dumps(acl_config(self.doc["run_id"], ids, by_cert=self.by_cert)))
 
     def cleanup(self) -> None:
         for p in (self.path, self.dir):
@@ -325,6 +338,169 @@ def make_certificates(out_dir: str, nodes: dict, hosts=("localhost", "127.0.0.1"
     _write_public(os.path.join(out_dir, "nodes.json"),
                   json.dumps({"format": CERTS_FORMAT, "nodes": dict(nodes), "hosts": list(hosts)}, indent=1).encode())
     return out
+
+
+TLS_PATH = "transport/link/tls"
+TLS_PROTOCOLS = ("tls", "quic")
+_TLS_FILES = {"root_ca_certificate": "ca", "listen_certificate": "cert", "listen_private_key": "key",
+              "connect_certificate": "cert", "connect_private_key": "key"}
+
+
+def tls_fields(tls_dir: str, node_id: str) -> dict:
+    """zenoh's ``transport/link/tls`` settings for node ``node_id`` from a directory made by
+    ``make_certificates`` (``kust node --tls DIR``): the run's CA, the node's own certificate and key on
+    both sides (listening and connecting), client certificates required (``enable_mtls``) and the
+    listener's name checked against its certificate (``verify_name_on_connect``). Absolute paths."""
+    d = os.path.abspath(tls_dir)
+    cert, key = os.path.join(d, f"{node_id}.pem"), os.path.join(d, f"{node_id}.key")
+    return {"root_ca_certificate": os.path.join(d, "ca.pem"), "listen_certificate": cert, "listen_private_key": key,
+            "connect_certificate": cert, "connect_private_key": key, "enable_mtls": True, "verify_name_on_connect": True}
+
+
+def tls_passthrough(zenoh_table: dict, where: str) -> dict:
+    """The TLS fields of a node's ``[zenoh]`` table, whether written as ``"transport/link/tls" = {...}`` or
+    as ``"transport/link/tls/<field>" = value``."""
+    out = {}
+    for k, v in (zenoh_table or {}).items():
+        path = str(k).strip("/")
+        if path == TLS_PATH:
+            if not isinstance(v, dict):
+                raise ValueError(f'{where}: [zenoh] "{TLS_PATH}": expected a table of zenoh TLS fields, got {v!r}')
+            out.update(v)
+        elif path.startswith(TLS_PATH + "/"):
+            out[path[len(TLS_PATH) + 1:]] = v
+    return out
+
+
+def _check_tls_file(what: str, path, kind: str):
+    """Load one TLS file (a CA bundle, a certificate, an unencrypted private key); raises ValueError with
+    one line naming ``what`` (the setting) and the file. Returns the loaded object."""
+    import datetime
+
+    from cryptography import x509
+    from cryptography.exceptions import UnsupportedAlgorithm
+    from cryptography.hazmat.primitives import serialization
+
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"{what}: expected a file name, got {path!r}")
+    try:
+        st = os.stat(path)
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ValueError(f"{what}: cannot read {path}: {exc.strerror}") from None
+    if kind == "key":
+        if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+            raise ValueError(f"{what}: {path}: expected a private key readable by its owner only (chmod 600), "
+                             f"got mode {stat.S_IMODE(st.st_mode):o}")
+        try:
+            return serialization.load_pem_private_key(data, password=None)
+        except TypeError:
+            raise ValueError(f"{what}: {path}: expected an unencrypted private key (zenoh cannot ask for a passphrase), "
+                             "got an encrypted one") from None
+        except (ValueError, UnsupportedAlgorithm):
+            raise ValueError(f"{what}: {path}: expected a PEM private key, got something else") from None
+    try:
+        certs = x509.load_pem_x509_certificates(data)
+    except ValueError:
+        raise ValueError(f"{what}: {path}: expected a PEM certificate, got something else") from None
+    now = datetime.datetime.now(datetime.timezone.utc)
+    for c in certs:
+        if c.not_valid_after_utc < now:
+            raise ValueError(f"{what}: {path}: the certificate {c.subject.rfc4514_string()} expired on {c.not_valid_after_utc:%Y-%m-%d %H:%M} UTC")
+    if kind == "cert" and _is_ca(certs[0]):
+        raise ValueError(f"{what}: {path}: expected a node's certificate, got a CA certificate ({certs[0].subject.rfc4514_string()})")
+    if kind == "ca" and not any(_is_ca(c) for c in certs):
+        raise ValueError(f"{what}: {path}: expected a CA certificate, got {certs[0].subject.rfc4514_string()}, which is not one")
+    return certs[0]
+
+
+def _is_ca(cert) -> bool:
+    from cryptography import x509
+
+    try:
+        return bool(cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca)
+    except x509.ExtensionNotFound:
+        return False
+
+
+def check_tls(tls: dict, where: str, listen_tls: bool, connect_tls: bool) -> None:
+    """Check a node's TLS fields before zenoh sees them: every file named is there, readable and of the
+    right kind, each private key is 0600 and belongs to its certificate, certificates and keys come in
+    pairs, a TLS listener has its certificate, a TLS connection its CA (else zenoh would trust the public
+    web roots), and client certificates are checked against a CA. Raises ValueError with one line naming
+    ``where`` and the setting."""
+    from cryptography.hazmat.primitives import serialization
+
+    for k, v in tls.items():
+        if k in ("enable_mtls", "verify_name_on_connect", "close_link_on_expiration") and not isinstance(v, bool):
+            raise ValueError(f"{where} {k}: expected true or false, got {v!r}")
+    loaded = {k: _check_tls_file(f"{where} {k}", tls[k], kind) for k, kind in _TLS_FILES.items() if k in tls}
+    for side in ("listen", "connect"):
+        cert, key = f"{side}_certificate", f"{side}_private_key"
+        if (cert in loaded) != (key in loaded):
+            have, missing = (cert, key) if cert in loaded else (key, cert)
+            raise ValueError(f"{where} {missing}: expected it with {have} ({tls[have]}), got none")
+        if cert in loaded:
+            pem = serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+            if loaded[cert].public_key().public_bytes(*pem) != loaded[key].public_key().public_bytes(*pem):
+                raise ValueError(f"{where} {key}: {tls[key]} is not the private key of {tls[cert]}")
+    if listen_tls and "listen_certificate" not in loaded:
+        raise ValueError(f"{where} listen_certificate: expected listen_certificate and listen_private_key for a TLS "
+                         "listener (docs/security.md), got none")
+    if (connect_tls or tls.get("enable_mtls")) and "root_ca_certificate" not in loaded:
+        raise ValueError(f"{where} root_ca_certificate: expected the run's CA (ca.pem of kust certs) to check "
+                         "the other side's certificate, got none")
+
+
+def check_node_tls(tls_dir: str, node_id: str, zenoh_table: dict, listen, connect, source: str) -> None:
+    """The TLS part of a node's configuration (``config_from_args``): ``--tls DIR`` or the ``[zenoh]``
+    TLS fields (not both); with ``--tls`` every endpoint must be ``tls/`` (a plain one would let a
+    session in without a certificate). Raises ValueError with one line."""
+    protos = {"listen": [str(e).split("/", 1)[0] for e in listen], "connect": [str(e).split("/", 1)[0] for e in connect]}
+    passthrough = tls_passthrough(zenoh_table, source)
+    if tls_dir:
+        if passthrough:
+            raise ValueError(f'--tls {tls_dir}: expected either --tls or [zenoh] "{TLS_PATH}" settings in {source}, got both')
+        for side, ps in protos.items():
+            for e, p in zip(listen if side == "listen" else connect, ps):
+                if p not in TLS_PROTOCOLS:
+                    raise ValueError(f"--{side} {e}: expected a tls/HOST:PORT endpoint with --tls (a plain endpoint "
+                                     "lets sessions in without a certificate)")
+        check_tls(tls_fields(tls_dir, node_id), f"--tls {tls_dir}:", any(protos["listen"]), any(protos["connect"]))
+        return
+    listen_tls = any(p in TLS_PROTOCOLS for p in protos["listen"])
+    connect_tls = any(p in TLS_PROTOCOLS for p in protos["connect"])
+    if not passthrough:
+        for side, eps in (("listen", listen), ("connect", connect)):
+            for e in eps:
+                if str(e).split("/", 1)[0] in TLS_PROTOCOLS:
+                    raise ValueError(f"--{side} {e}: expected TLS keys for a {str(e).split('/', 1)[0]} endpoint (--tls DIR made by "
+                                     f'kust certs, or [zenoh] "{TLS_PATH}" in the node config; docs/security.md), got none')
+        return
+    check_tls(passthrough, f'{source}: [zenoh] "{TLS_PATH}"', listen_tls, connect_tls)
+
+
+def read_certs_index(tls_dir: str) -> dict:
+    """``nodes.json`` of a directory made by ``make_certificates``: node id -> role."""
+    path = os.path.join(tls_dir, "nodes.json")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = json.load(fh)
+    except OSError as exc:
+        raise ValueError(f"--tls {tls_dir}: cannot read {path}: {exc.strerror}") from None
+    except (json.JSONDecodeError, RecursionError):
+        raise ValueError(f"--tls {tls_dir}: {path}: expected a {CERTS_FORMAT} JSON document") from None
+    nodes = doc.get("nodes") if isinstance(doc, dict) and doc.get("format") == CERTS_FORMAT else None
+    if not isinstance(nodes, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in nodes.items()):
+        raise ValueError(f"--tls {tls_dir}: {path}: expected a {CERTS_FORMAT} JSON document with nodes: id -> role")
+    return nodes
+
+
+def tls_acl(run_id: str, nodes: dict) -> dict:
+    """The access-control rules of a run with TLS client certificates and no passwords: one subject per
+    node by its certificate's common name (its node id)."""
+    return acl_config(run_id, {n: {"role": r} for n, r in nodes.items()}, by_user=False, by_cert=True)
 
 
 def main(argv=None) -> int:

@@ -29,6 +29,46 @@ def _node(args) -> int:
     return run_node(cfg)
 
 
+def register_certs(parser):
+    """Make the TLS certificates of a run spread over machines: a fresh CA (its private key is not kept),
+    one certificate and 0600 key per node (common name = node id, which the access-control rules name),
+    the coordinator's also valid for --hosts. Copy ca.pem, ID.pem and ID.key to node ID's machine only,
+    and start each node with --tls DIR (docs/security.md)."""
+    parser.add_argument("dir", metavar="DIR", help="where the files go (made 0700)")
+    parser.add_argument("--node", action="append", required=True, metavar="ID=ROLE",
+                        help="a node of the run (repeat; exactly one with role coordinator)")
+    parser.add_argument("--hosts", nargs="+", default=["localhost", "127.0.0.1"], metavar="HOST",
+                        help="DNS names or IP addresses the workers use to reach the coordinator (default: localhost 127.0.0.1)")
+    parser.add_argument("--days", type=int, default=30, help="validity in days (default 30)")
+    parser.set_defaults(func=_certs)
+
+
+def _certs(args) -> int:
+    from . import access
+
+    nodes = {}
+    for item in args.node:
+        nid, _, role = item.partition("=")
+        if not nid or not role:
+            raise InputError(f"--node: expected ID=ROLE, got {item!r}")
+        if role not in ROLES:
+            raise InputError(f"--node {item}: expected a role among {', '.join(sorted(ROLES))}, got {role!r}")
+        if nid in nodes:
+            raise InputError(f"--node {item}: node id {nid!r} given twice")
+        nodes[nid] = role
+    try:
+        paths = access.make_certificates(args.dir, nodes, hosts=args.hosts, days=args.days)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    except OSError as exc:
+        raise InputError(f"{args.dir}: cannot write: {exc.strerror}") from None
+    print(paths["ca"][0])
+    for nid, (cert, key) in paths.items():
+        if nid != "ca":
+            print(f"{cert} {key}")
+    return 0
+
+
 def register_run(parser):
     """Run the main job on a local swarm: stage one of the bush (Lambert screening Earth -> every
     asteroid), with a coordinator, N screeners and a recorder as processes on this machine. Writes

@@ -42,6 +42,9 @@ class NodeConfig:
     log_level: str = "info"
     auth_file: str = ""
     """A kust.auth/1 credentials file (nodes.access); without it, ``$KUST_AUTH`` if set; else no auth."""
+    tls_dir: str = ""
+    """A directory made by ``kust certs`` (ca.pem, <node id>.pem, <node id>.key): TLS with client
+    certificates on every endpoint (which must all be ``tls/``); see nodes.access.tls_fields."""
     zenoh: dict = field(default_factory=dict)
     """Extra zenoh settings (the ``[zenoh]`` table): config path -> value, e.g. ``"transport/link/tls"``."""
     options: dict = field(default_factory=dict)
@@ -64,7 +67,6 @@ def _redact(value):
 
 
 _PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
-_TLS_PROTOCOLS = ("tls", "quic")
 
 
 def check_endpoint(what: str, text) -> str:
@@ -101,6 +103,7 @@ def add_node_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--multicast-scouting", action="store_true", help="enable multicast scouting")
     parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     parser.add_argument("--auth", dest="auth_file", metavar="FILE", help="credentials file (kust.auth/1, mode 0600; python -m nodes.access writes them); default $KUST_AUTH")
+    parser.add_argument("--tls", dest="tls_dir", metavar="DIR", help="TLS with client certificates: the directory kust certs made (ca.pem, <id>.pem, <id>.key); every endpoint tls/HOST:PORT")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="role option override (VALUE parsed as JSON when it can be)")
 
 
@@ -152,7 +155,7 @@ def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:
             raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         options[k.strip()] = _parse_value(v)
-    for key in ("run_id", "node_id", "mode", "log_level", "auth_file"):
+    for key in ("run_id", "node_id", "mode", "log_level", "auth_file", "tls_dir"):
         if getattr(args, key, None):
             node[key] = getattr(args, key)
     if getattr(args, "connect", None):
@@ -182,12 +185,10 @@ def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:
             node[key] = tuple(value)
             for e in value:
                 check_endpoint(f"--{key}", e)
-    zconf = node.get("zenoh", {})
-    tls_set = any(str(k).strip("/").startswith("transport/link/tls") for k in zconf)
-    for e in node.get("listen", ()):
-        if check_endpoint("--listen", e) in _TLS_PROTOCOLS and not tls_set:
-            raise ValueError(f"--listen {e}: expected TLS keys for a {e.split('/')[0]} endpoint ([zenoh] \"transport/link/tls\" "
-                             "with listen_certificate and listen_private_key; docs/security.md), got none")
+    from . import access
+
+    access.check_node_tls(node.get("tls_dir", ""), node["node_id"], node.get("zenoh", {}), node.get("listen", ()),
+                          node.get("connect", ()), getattr(args, "config", None) or "the node config")
     options_mod.check_options(role, options, where)
     return NodeConfig(role=role, options=options, **node)
 
@@ -259,11 +260,18 @@ def open_session(cfg: NodeConfig) -> zenoh.Session:
     conf = zenoh_config(cfg)
     for path, value in cfg.zenoh.items():
         conf.insert_json5(str(path).strip("/"), json.dumps(value))
+    tls = access.tls_fields(cfg.tls_dir, cfg.node_id) if cfg.tls_dir else access.tls_passthrough(cfg.zenoh, "[zenoh]")
+    if cfg.tls_dir:
+        for name, value in tls.items():
+            conf.insert_json5(f"{access.TLS_PATH}/{name}", json.dumps(value))
+    by_cert = bool(tls.get("enable_mtls"))  # client certificates required: the rules name them too
     doc = load_auth(cfg)
     router = None
     if doc is not None and doc.get("identities") is not None:
-        router = access.RouterAuth(doc)
+        router = access.RouterAuth(doc, by_cert=by_cert)
         router.apply(conf)
+    elif doc is None and cfg.tls_dir and cfg.role == "coordinator":  # certificates without passwords
+        conf.insert_json5("access_control", json.dumps(access.tls_acl(cfg.run_id, access.read_certs_index(cfg.tls_dir))))
     elif doc is not None:
         access.apply_client_auth(conf, doc)
     try:
