@@ -467,7 +467,14 @@ def check_node_tls(tls_dir: str, node_id: str, zenoh_table: dict, listen, connec
                 if p not in TLS_PROTOCOLS:
                     raise ValueError(f"--{side} {e}: expected a tls/HOST:PORT endpoint with --tls (a plain endpoint "
                                      "lets sessions in without a certificate)")
-        check_tls(tls_fields(tls_dir, node_id), f"--tls {tls_dir}:", any(protos["listen"]), any(protos["connect"]))
+        fields = tls_fields(tls_dir, node_id)
+        for f in ("connect_certificate", "connect_private_key"):
+            if not os.path.exists(fields[f]):
+                raise ValueError(f"--tls {tls_dir}: no certificate for node {node_id!r} ({fields[f]} is not there; "
+                                 "kust certs makes one per --node ID=ROLE, named by the node id)")
+        side = "listen" if listen else "connect"  # the same files on both sides: named as the node uses them
+        check_tls({k: v for k, v in fields.items() if not k.startswith(("listen_", "connect_")) or k.startswith(side)},
+                  f"--tls {tls_dir}:", bool(listen), bool(connect))
         return
     listen_tls = any(p in TLS_PROTOCOLS for p in protos["listen"])
     connect_tls = any(p in TLS_PROTOCOLS for p in protos["connect"])
