@@ -24,6 +24,12 @@ by the same user only). The coordinator writes the dictionary zenoh needs to a 0
 from a file that must not be readable by group or others; ``python -m nodes.access`` writes such files
 for a multi-machine run.
 
+Across machines the links are TLS with client certificates: ``kust certs`` (``make_certificates``) makes
+a run's CA and one certificate per node, common name = node id; ``kust node --tls DIR`` uses them
+(``tls_fields``, checked by ``check_node_tls``), and the coordinator's rules then name each node by its
+certificate's common name too (with passwords: username AND common name), so a worker's certificate
+cannot act as the coordinator or as another worker.
+
 This module is pure apart from the file helpers: no zenoh import (``apply_*`` take a config object with
 zenoh's ``insert_json5``).
 """
