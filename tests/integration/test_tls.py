@@ -220,3 +220,23 @@ def test_kust_node_with_tls_joins_the_run(tls_swarm, certs, harness):
                         run_id=RUN, options={"out": str(harness.tmp_path / "tls.mcap")})
     assert alive.wait(lambda items: f"kust/{RUN}/alive/recorder/recorder" in [k for k, _ in items], timeout=60), proc.log
     proc.stop()
+
+
+def test_a_stage_one_run_over_mutual_tls_with_passwords(tmp_path, harness, monkeypatch):
+    """Coordinator and screener as ``kust node`` processes, as docs/security.md starts them across
+    machines: certificates from ``kust certs``, passwords from ``nodes.access``, tls/127.0.0.1 only."""
+    monkeypatch.delenv(access.ENV_VAR, raising=False)
+    nodes = {"coordinator": "coordinator", "screener-1": "screener"}
+    certs_dir, creds_dir = tmp_path / "certs", tmp_path / "creds"
+    access.make_certificates(str(certs_dir), nodes, hosts=["127.0.0.1"], days=1)
+    files = access.write_auth_files(access.make_credentials(harness.run_id, nodes), str(creds_dir))
+    ep = f"tls/127.0.0.1:{harness.port}"
+    grid = {"bodies": ["2007FS3", "2008CE119", "65733", "3361"], "chunk_bodies": 2}
+    coord = harness.node("coordinator", "--mode", "router", "--listen", ep, "--tls", str(certs_dir), "--auth", files["coordinator"],
+                         node_id="coordinator", options={"stage1": grid, "out_dir": str(tmp_path / "out"), "linger_s": 0.5})
+    assert coord.wait_log(lambda log: f"run {harness.run_id} open" in log, 60), coord.log
+    scr = harness.node("screener", "--mode", "client", "--connect", ep, "--tls", str(certs_dir), "--auth", files["screener-1"],
+                       node_id="screener-1", env={"NUMBA_NUM_THREADS": "1"})
+    assert scr.wait(120) == 0, scr.log
+    assert coord.wait(60) == 0, coord.log
+    assert "stage 1 done" in coord.log and (tmp_path / "out" / "stage1.json").is_file()
