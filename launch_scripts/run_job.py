@@ -244,8 +244,30 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
         if problem:
             problems.append(problem)
     write_run_summary(out / "summary.json", run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses)
-    return _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses,
-                    swarm.restarts)
+    made = []
+    if finished is not None and mode != "stage1":
+        more, made = write_plots_and_report(out)
+        made += [f"warning: {m}" for m in more]  # the results stand; only their pictures are missing
+    rc = _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, swarm.restarts)
+    for line in made:
+        _say(stream, quiet, line)
+    return rc
+
+
+def write_plots_and_report(out: Path) -> tuple:
+    """DIR/plots/*.png and DIR/report.html of a finished run (nodes.plotting, kust.report); returns
+    (problems, lines to print). A problem making them is one line and does not touch the run's results."""
+    from kust.errors import InputError
+    from kust.report import write_report
+
+    from nodes.plotting import plot_run_dir
+
+    try:
+        paths = plot_run_dir(out)
+        page = write_report(out, plots=False)
+    except (InputError, OSError, ValueError) as exc:
+        return [f"plots and report not written: {exc}"], []
+    return [], [f"  plots             {len(paths)} in {out / 'plots'}", f"  report            {page}"]
 
 
 def write_run_summary(path: Path, run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses) -> None:
