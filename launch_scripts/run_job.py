@@ -137,7 +137,7 @@ def format_stage(msg) -> str:
 
 def run_job(profile: str = "quick", workers: int | None = None, out=None, record=None, run_id: str | None = None,
             quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None,
-            auth: bool | None = None, until: str | None = None) -> int:
+            auth: bool | None = None, until: str | None = None, force: bool = False) -> int:
     """Run the profile's pipeline on a local swarm (``until``: stage1, bush or solution, default the
     profile's) — or, with ``tours``, the low-thrust conversion of those tour files on shooter nodes; returns the exit code: 0 the run finished and its result files match the recorded
     digest (lost workers or a lost recorder are reported, not fatal), 1 the run failed, 130/143 stopped by
@@ -153,6 +153,7 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     except M.MessageError:
         raise InputError(f"--run: expected an id without '/', '*', '$', '?', '#' or spaces, got {run_id!r}") from None
     out = Path(out) if out else Path("recordings") / run_id
+    clear_outputs(out, force, record)
     out.mkdir(parents=True, exist_ok=True)
     record = Path(record) if record else out / "run.mcap"
     record.parent.mkdir(parents=True, exist_ok=True)
@@ -252,6 +253,28 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     for line in made:
         _say(stream, quiet, line)
     return rc
+
+
+RUN_OUTPUTS = ("run.mcap", "summary.json", "bush.json", "stage1.json", "report.html", "nodes.log", "solution", "tours", "plots")
+"""What a run writes into its folder: a second run into the same folder refuses unless forced."""
+
+
+def clear_outputs(out: Path, force: bool, record=None) -> None:
+    """Refuse (InputError naming the folder and what is there) to run into a folder holding an earlier
+    run's results; with ``force``, remove those results first (nothing else in the folder is touched)."""
+    import shutil
+
+    there = [n for n in RUN_OUTPUTS if (out / n).exists()]
+    if record is not None and Path(record).exists() and Path(record).name not in there:
+        there.append(str(record))
+    if not there:
+        return
+    if not force:
+        raise InputError(f"{out}: holds the results of an earlier run ({', '.join(there)}); "
+                         f"choose another --out or add --force to replace them")
+    for n in there:
+        p = out / n if "/" not in n else Path(n)
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 def write_plots_and_report(out: Path) -> tuple:

@@ -57,3 +57,21 @@ def test_a_run_shorter_than_the_start_of_the_last_worker_is_not_a_start_failure(
         assert fin is not None and fin.status == "ok"
     assert swarm.stop() == []
     assert all(swarm.children[w].returncode == 0 for w in ("screener-1", "screener-2"))
+
+
+def test_a_second_run_into_the_same_folder_refuses_unless_forced(tmp_path):
+    from kust.errors import InputError
+    from launch_scripts.run_job import clear_outputs
+
+    out = tmp_path / "out"
+    (out / "solution").mkdir(parents=True)
+    (out / "solution" / "summary.json").write_text("{}")
+    (out / "run.mcap").write_bytes(b"x")
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match=r"holds the results of an earlier run \(run.mcap, solution\).*--force"):
+        clear_outputs(out, False)
+    assert (out / "run.mcap").exists()
+    clear_outputs(out, True)
+    assert not (out / "run.mcap").exists() and not (out / "solution").exists()
+    assert (out / "notes.txt").read_text() == "mine"  # what the run did not write is left alone
+    clear_outputs(out, False)  # nothing of a run left: no refusal
