@@ -24,6 +24,7 @@ from kust.tour.config import load_profile as load_run_profile
 from nodes.options import check_options
 
 from .local_swarm import Interrupted, LocalSwarm, SwarmError
+from .progress import Progress
 
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 NODE_TABLES = ("screener", "expander", "shooter", "recorder")
@@ -48,91 +49,6 @@ def load_profile(profile: str, until: str | None = None) -> dict:
         coord["shoot"] = dict(prof.shoot)
     return {"path": path, "name": prof.name, "workers": prof.workers, "coordinator": coord, "until": prof.until,
             **{t: dict(prof.nodes.get(t, {})) for t in NODE_TABLES}, "max_restarts": prof.max_restarts, "auth": prof.auth}
-
-
-class _Progress:
-    """One line of progress from the coordinator's heartbeats (tasks done) and the run's messages."""
-
-    def __init__(self, stream, n_tasks: int, enabled: bool, role: str = "screener"):
-        self.role = role
-        self.stream = stream
-        self.n_tasks = n_tasks
-        self.enabled = enabled
-        self.tty = enabled and hasattr(stream, "isatty") and stream.isatty()
-        self.last = None
-        self.last_t = 0.0
-        self.stage_lines: list = []  # lines of the stages the coordinator closed, not yet printed
-        self.coordinator_id = ""
-        self.shooting: dict = {}  # task id -> (stage of the continuation, its parameter)
-
-    def on_sample(self, key: str, sample) -> None:
-        """A tap on the run's messages (zenoh's thread): the coordinator's StageSummary lines, the
-        continuation parameter of each shooting task."""
-        topic = key.split("/")[2] if key.count("/") >= 2 else ""
-        if topic not in ("stages", "shooting"):
-            return
-        try:
-            if topic == "stages":
-                msg = M.decode(sample.payload.to_bytes(), M.StageSummary)
-                if msg.header.sender == self.coordinator_id and msg.detail:
-                    self.stage_lines.append(format_stage(msg))
-            elif key.endswith("/steps"):
-                msg = M.decode(sample.payload.to_bytes(), M.ShootingStep)
-                self.shooting[msg.task_id] = (msg.phase, msg.parameter)
-        except (M.MessageError, TypeError, ValueError, KeyError):  # progress only: a line we cannot make is skipped
-            pass
-
-    def show(self, swarm: LocalSwarm, t0: float, final: bool = False) -> None:
-        if not self.enabled:
-            return
-        while self.stage_lines:
-            line = self.stage_lines.pop(0)
-            self.stream.write(("\r" + " " * 100 + "\r" if self.tty else "") + line + "\n")
-            self.stream.flush()
-        payload = swarm.last_status.get(swarm.coordinator_id)
-        done = 0
-        if payload is not None:
-            try:
-                done = M.decode(payload, M.NodeStatus).tasks_done
-            except M.MessageError:
-                pass
-        fin = swarm.finished()
-        if fin is not None and "done" in fin.summary:
-            done = fin.summary["done"]
-        alive = sum(1 for i in swarm.worker_ids() if i in swarm.alive)
-        if self.role == "bush":
-            cont = ", ".join(f"{t[:9]} {ph} {par:.3g}" for t, (ph, par) in sorted(self.shooting.items()))
-            line = (f"{done} tasks done, {alive} worker(s) alive, {time.monotonic() - t0:.1f} s"
-                    + (f"; shooting: {cont}" if cont else ""))
-        else:
-            what = "stage 1" if self.role == "screener" else "shooting"
-            line = f"{what}: {done}/{self.n_tasks} tasks done, {alive} {self.role}(s) alive, {time.monotonic() - t0:.1f} s"
-        now = time.monotonic()
-        if self.tty:
-            self.stream.write("\r" + line[:100].ljust(100) + ("\n" if final else ""))
-            self.stream.flush()
-        elif final or (done != self.last and now - self.last_t >= 2.0):
-            self.stream.write(line + "\n")
-            self.stream.flush()
-            self.last_t = now
-        self.last = done
-
-
-def format_stage(msg) -> str:
-    """One line for a closed stage of a bush run (its StageSummary)."""
-    d = msg.detail
-    mass = d.get("best_mass_kg") or 0.0
-    if msg.kind == "shoot":
-        return f"shooting: {msg.n_kept} of {msg.n_tasks} tour(s) converted and validated"
-    if msg.kind == "finish":
-        best = f"best tour K {d.get('best_K')}, {mass:.1f} kg" if msg.n_kept else "no complete tour yet"
-        return f"stage {msg.stage:3d} finish: {d.get('n_parents', 0):5d} late branches -> {d.get('n_children', 0):5d} tours; {best}"
-    if msg.kind == "screen":
-        return f"stage   1 screen: {msg.n_kept} first-stage branches kept, {d.get('n_launch_dates')} launch dates"
-    n_children = d.get("n_passing", {}).get("n_optimized", 0)
-    return (f"stage {msg.stage:3d} expand: {d.get('n_parents', 0):5d} parents -> {n_children:6d} children -> "
-            f"{msg.n_kept:5d} kept; K {d.get('best_K')}, best mass {mass:.1f} kg, "
-            f"{d.get('n_launch_dates')} launch dates")
 
 
 def run_job(profile: str = "quick", workers: int | None = None, out=None, record=None, run_id: str | None = None,
@@ -191,7 +107,9 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
         stream.write(f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
         stream.flush()
     role = roles[0] if len(roles) == 1 else "bush"
-    progress = _Progress(stream, n_tasks, not quiet, role)
+    what = {"screener": "stage 1", "shooter": "shooting"}.get(role, "bush")
+    max_stages = prof["coordinator"]["bush"]["prune"]["max_stages"] if role == "bush" else 0
+    progress = Progress(stream, n_tasks, not quiet, what, max_stages)
     t0 = time.monotonic()
     finished = None
     problems: list[str] = []
@@ -213,7 +131,7 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
                     while finished is None and time.monotonic() < deadline:
                         finished = swarm.wait_finished(timeout=0.5)
                         for line in swarm.restart_dead_workers():
-                            _say(stream, quiet, f"worker lost: {line}")
+                            progress.stage_lines.append(f"worker lost: {line}")
                         progress.show(swarm, t0)
                     progress.show(swarm, t0, final=True)
             except SwarmError as exc:
@@ -223,6 +141,7 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
                 swarm.stop(wait_s=0, grace_s=3.0)
             problems += [p for p in swarm.stop() if p not in problems]
         finally:
+            progress.close()
             swarm.kill_all()  # whatever happened above, nothing of this run outlives it
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
