@@ -127,7 +127,7 @@ class Progress:
             if self.best:
                 parts.append(self.best)
         else:
-            parts.append(f"{self.what}: {done}/{self.n_tasks} tasks")
+            parts.append(f"{self.what}: {done}/{self.n_tasks} tasks done")
         parts.append(f"{alive} workers alive, {busy} busy")
         parts.append(f"{done} tasks, {per_s:.1f}/s")
         left = self._estimate(elapsed, done)
