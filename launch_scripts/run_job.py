@@ -53,15 +53,20 @@ def load_profile(profile: str, until: str | None = None) -> dict:
 
 def run_job(profile: str = "quick", workers: int | None = None, out=None, record=None, run_id: str | None = None,
             quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None,
-            auth: bool | None = None, until: str | None = None, force: bool = False) -> int:
+            auth: bool | None = None, until: str | None = None, force: bool = False, resume=None) -> int:
     """Run the profile's pipeline on a local swarm (``until``: stage1, bush or solution, default the
     profile's) — or, with ``tours``, the low-thrust conversion of those tour files on shooter nodes; returns the exit code: 0 the run finished and its result files match the recorded
     digest (lost workers or a lost recorder are reported, not fatal), 1 the run failed, 130/143 stopped by
     SIGINT/SIGTERM (every process of the run stopped, the recording finished).
 
-    ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control."""
+    ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control.
+    ``resume``: an earlier bush run's folder (or its run.mcap): its settings are taken from its recording,
+    the stages it closed are re-derived from it (nodes.resume), the rest runs; ``out`` defaults to
+    ``<folder>-resumed`` and may not be the earlier folder."""
     stream = stream or sys.stdout
     prof = load_profile(profile, until)
+    if resume is not None:
+        prof, out = resumed_profile(prof, Path(resume), out)
     n_workers = int(workers or prof["workers"])
     run_id = run_id or f"run-{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:4]}"
     try:
@@ -79,7 +84,8 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     coord_opts = {**prof["coordinator"], "profile": prof["name"], "out_dir": str(out), "require_recorder": True}
     log_path = out / "nodes.log"
     mode = prof["until"]
-    roles = {"stage1": ("screener",), "bush": ("screener", "expander"), "solution": ("screener", "expander", "shooter")}[mode]
+    roles = {"stage1": ("screener",), "bush": ("screener", "expander"), "solution": ("screener", "expander", "shooter"),
+             "tours": ("shooter",)}[mode]
     if tours:
         from kust.tour.model import read_tour
 
@@ -95,6 +101,11 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
         if not quiet:
             stream.write(f"kust run {run_id}: low-thrust conversion of {len(docs)} tour(s) on {n_workers} shooter(s)\n")
             stream.flush()
+    elif resume is not None and not quiet:
+        stream.write(f"kust run {run_id}: resuming the run recorded in {prof['coordinator']['resume_from']} "
+                     f"(profile {prof['name']}; its closed stages are re-derived from the recording)\n"
+                     f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
+        stream.flush()
     elif not quiet:
         stream.write(f"kust run {run_id}: profile {prof['name']} ({prof['path']})\n"
                      f"  stage 1: {size['n_problems']} Lambert problems ({size['n_bodies']} asteroids x "
@@ -108,6 +119,8 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
         stream.flush()
     role = roles[0] if len(roles) == 1 else "bush"
     what = {"screener": "stage 1", "shooter": "shooting"}.get(role, "bush")
+    if mode == "tours":
+        size = None
     max_stages = prof["coordinator"]["bush"]["prune"]["max_stages"] if role == "bush" else 0
     progress = Progress(stream, n_tasks, not quiet, what, max_stages)
     t0 = time.monotonic()
@@ -172,6 +185,24 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     for line in made:
         _say(stream, quiet, line)
     return rc
+
+
+def resumed_profile(prof: dict, resume: Path, out):
+    """The launcher's profile for resuming the run recorded in ``resume`` (a folder or its run.mcap)."""
+    from nodes.resume import load_recording, run_config
+
+    path = resume if resume.suffix == ".mcap" else resume / "run.mcap"
+    try:
+        old = run_config(load_recording(str(path)))
+    except ValueError as exc:
+        raise InputError(f"--resume: {exc}") from None
+    out = Path(out) if out else path.parent.with_name(path.parent.name + "-resumed")
+    if out.resolve() == path.parent.resolve():
+        raise InputError(f"--out: expected another folder than the one resumed from ({out}): its recording is read, not replaced")
+    opts = {k: v for k, v in old["node"]["options"].items() if k not in ("out_dir", "resume_from", "require_recorder")}
+    opts["resume_from"] = str(path.resolve())
+    until = "solution" if old.get("bush") is not None and old.get("shoot") is not None else "bush" if old.get("bush") is not None else "tours"
+    return {**prof, "coordinator": opts, "until": until, "name": str(opts.get("profile", prof["name"]))}, out
 
 
 RUN_OUTPUTS = ("run.mcap", "summary.json", "bush.json", "stage1.json", "report.html", "nodes.log", "solution", "tours", "plots")

@@ -90,6 +90,9 @@ def register_run(parser):
     parser.add_argument("--until", choices=("stage1", "bush", "solution"), default=None,
                         help="how far to go: stage one only, the whole bush (tours/, bush.json), or the bush and the "
                              "low-thrust conversion of its best tours (solution/); default: the profile's [run] until, else solution")
+    parser.add_argument("--resume", metavar="DIR", default=None,
+                        help="carry on a bush run stopped before its end: its settings and the stages it closed come from "
+                             "DIR/run.mcap, the rest runs (into --out, default DIR-resumed)")
     parser.add_argument("--force", action="store_true",
                         help="replace the results of an earlier run in DIR (by default a run into such a folder refuses)")
     parser.add_argument("--no-auth", dest="auth", action="store_false", default=None,
@@ -104,4 +107,4 @@ def _run(args) -> int:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
                    run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours,
-                   auth=args.auth, until=args.until, force=args.force)
+                   auth=args.auth, until=args.until, force=args.force, resume=args.resume)

@@ -119,6 +119,8 @@ class Coordinator:
         if self.require_recorder and not self.node.wait_matching(key, timeout=10.0):
             self.log.warning("no subscriber matched %s; publishing anyway", key)
         self.node.send(M.RunConfig, profile=self.profile, config=self.resolved_config(), versions=versions())
+        if self.plan is not None:
+            self.plan.begin()
         self.phase = "running"
         self.log.info("run %s open: %d tasks", self.node.cfg.run_id, len(self.queue))
 
@@ -293,8 +295,18 @@ class Coordinator:
         self.finished_at = time.monotonic()
 
     def stopped(self) -> None:
+        """The node is stopping (SIGINT/SIGTERM): a run not finished says so; a bush run first writes
+        what it completed (the closed stages' bush.json and the best complete tours so far)."""
         if self.phase != "finished":
-            self._finished("stopped", {**self.queue.summary(), "phase": self.phase}, {})
+            summary = {**self.queue.summary(), "phase": self.phase}
+            outputs = {}
+            if self.plan is not None:
+                try:
+                    summary.update(self.plan.run_summary())
+                    outputs = self.plan.write_partial(summary)
+                except Exception:  # writing what is complete must not keep the node from stopping
+                    self.log.exception("could not write the completed stages")
+            self._finished("stopped", summary, outputs)
 
 
 def run(cfg: NodeConfig, stop: threading.Event) -> int:

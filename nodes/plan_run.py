@@ -47,7 +47,11 @@ class PlanRun:
         self.n_failures_seen = 0
         self.n_reissued_seen = 0
         self.t_step = time.monotonic()
-        self._open()
+        self.resumed = None  # {"recording", "run_id", "summaries"} of a resumed run
+        if opts.get("resume_from"):
+            self._resume(str(opts["resume_from"]))
+        if self.plan.step is not None:
+            self._open()
 
     # ------------------------------------------------------------------ state
     @property
@@ -66,7 +70,41 @@ class PlanRun:
                 shoot["tours"] = list(self.plan.shoot_tours)
             out["shoot"] = shoot
             cfg["options"]["shoot"] = shoot
+        if getattr(self, "resumed", None):
+            out["resumed_from"] = {"recording": self.resumed["recording"], "run_id": self.resumed["run_id"],
+                                   "n_stages": len(self.resumed["summaries"]),
+                                   "digests": [s["digest"] for s in self.resumed["summaries"]]}
         return out
+
+    def _resume(self, path: str) -> None:
+        """Close the steps the earlier run's recording completed (nodes.resume), before any task is issued."""
+        from .resume import load_recording, recorded_steps, run_config
+
+        try:
+            rec = load_recording(path)
+            old = run_config(rec)
+        except ValueError as exc:
+            raise InputError(f"coordinator option resume_from: {exc}") from None
+        mine = self.resolved_config({"options": {}})
+        for key in ("bush", "shoot"):
+            if _strip(old.get(key)) != _strip(mine.get(key)):
+                raise InputError(f"coordinator option resume_from: {path} was recorded with other {key} settings than this run's")
+        summaries = recorded_steps(self.plan, rec)
+        self.resumed = {"recording": os.path.abspath(path), "run_id": rec.run_id, "summaries": summaries}
+        self.log.info("resumed from %s (run %s): %d stage(s) re-derived from the recording, next: %s", path, rec.run_id,
+                      len(summaries), f"{self.plan.step.kind} stage {self.plan.step.stage}" if self.plan.step else "nothing")
+
+    def begin(self) -> None:
+        """After RunConfig: the summaries of the stages a resumed run re-derived, as the coordinator's own."""
+        for s in (self.resumed or {}).get("summaries", ()):
+            self._publish(s)
+
+    def _publish(self, s: dict) -> None:
+        co, q = self.co, self.co.queue
+        co.node.send(M.StageSummary, stage=s["stage"], kind=s["kind"], n_tasks=s["n_tasks"], n_results=s["n_tasks"],
+                     n_failures=co.n_failure_msgs - self.n_failures_seen, n_reissued=q.n_reissued - self.n_reissued_seen,
+                     n_kept=s["n_kept"], digest=s["digest"], best=tuple(s["best"]), detail=_plain(s["detail"]))
+        self.n_failures_seen, self.n_reissued_seen = co.n_failure_msgs, q.n_reissued
 
     def _open(self) -> None:
         step = self.plan.step
@@ -108,21 +146,21 @@ class PlanRun:
         """Every task of the open step is done or given up: close it and open the next, or end the run."""
         co = self.co
         step = self.plan.step
+        if step is None:  # a resumed run whose recording held every stage
+            summary = self.run_summary()
+            self._write(summary)
+            co._finished("ok", summary, self._outputs)
+            return
         if not co.queue.complete_ok:
             failed = co.queue.failed_tasks()
             self.log.error("stage %d %s failed: %d task(s) given up: %s", step.stage, step.kind, len(failed), failed[:10])
             summary = {"failed_tasks": failed, "errors": {t: co.queue.errors(t)[-3:] for t in failed[:20]},
                        "stage": step.stage, "kind": step.kind, **co.queue.summary()}
-            self._write(summary, partial=True)
-            co._finished("failed", summary, self._outputs)
+            co._finished("failed", summary, self.write_partial(summary))
             return
         values = {tid: self.values.pop(tid) for tid, _ in step.tasks}
         s = self.plan.complete(values, time.monotonic() - self.t_step)
-        q = co.queue
-        co.node.send(M.StageSummary, stage=s["stage"], kind=s["kind"], n_tasks=s["n_tasks"], n_results=s["n_tasks"],
-                     n_failures=co.n_failure_msgs - self.n_failures_seen, n_reissued=q.n_reissued - self.n_reissued_seen,
-                     n_kept=s["n_kept"], digest=s["digest"], best=tuple(s["best"]), detail=_plain(s["detail"]))
-        self.n_failures_seen, self.n_reissued_seen = co.n_failure_msgs, q.n_reissued
+        self._publish(s)
         self.log.info("stage %d %s done: %d kept, digest %s (%.1f s)", s["stage"], s["kind"], s["n_kept"], s["digest"][:16], s["wall_s"])
         if self.plan.step is not None:
             self._open()
@@ -152,6 +190,11 @@ class PlanRun:
 
     # ------------------------------------------------------------------ outputs
     _outputs: dict = {}
+
+    def write_partial(self, summary: dict) -> dict:
+        """Write what the run completed so far (a stop or a failure); returns the outputs written."""
+        self._write(summary, partial=True)
+        return self._outputs
 
     def _write(self, summary: dict, partial: bool = False) -> None:
         """tours/, bush.json and solution/ of what the run has (on a failure, what it completed)."""
@@ -193,6 +236,13 @@ def _write_json(path: str, doc: dict) -> None:
         json.dump(doc, fh, indent=1)
         fh.write("\n")
     os.replace(tmp, path)
+
+
+def _strip(section):
+    """A config section as compared between runs (plain JSON values; the tours of a bush run are derived)."""
+    import json
+
+    return None if section is None else json.loads(json.dumps(section))
 
 
 def _plain(value):

@@ -34,6 +34,18 @@ def verify_plan(rec, v, cfg: dict, finished_entries) -> None:
     values: dict = {}
     derived: list = []
     state = {"closed_ok": True}
+    resumed = cfg.get("resumed_from")
+    if resumed:  # the stages an earlier run's recording closed, re-derived the way the coordinator did
+        from .resume import load_recording, recorded_steps
+
+        try:
+            derived += recorded_steps(plan, load_recording(resumed["recording"]))
+        except Exception as exc:
+            v.differ(f"RunConfig.config.resumed_from: the earlier recording cannot be re-derived: {exc}")
+            return
+        if [s["digest"] for s in derived] != list(resumed.get("digests", [])):
+            v.differ(f"the stages re-derived from {resumed['recording']} do not give the digests the resumed run recorded")
+        v.notes.append(f"resumed from {resumed['recording']} (run {resumed.get('run_id')}): {len(derived)} stage(s) re-derived from it")
 
     def close_step() -> bool:
         step = plan.step
@@ -78,9 +90,11 @@ def verify_plan(rec, v, cfg: dict, finished_entries) -> None:
     check_duplicates(v, h)
     if plan.step is not None and state["closed_ok"]:
         close_step()
+    stopped = bool(finished_entries) and finished_entries[0].msg.status in ("stopped", "failed")
     for tid, tries in h.issues.items():
         if tid not in h.accepted:
-            v.differ(f"task {tid}: no accepted result (issued {len(tries)} time(s))")
+            (v.notes.append if stopped else v.differ)(f"task {tid}: no accepted result (issued {len(tries)} time(s))"
+                                                      + (" when the run was stopped" if stopped else ""))
 
     v.facts["stages"] = [{k: s[k] for k in ("kind", "stage", "n_kept", "digest")} for s in derived]
     if len(recorded) < len(derived):

@@ -223,6 +223,7 @@ class CoordinatorConfig(_Config):
     max_held: int = _spec("int", 2, min=1)
     max_strikes: int = _spec("int", 5, min=1)
     log_rejections_s: float = _spec("float", 2.0, min=0.0, closed=False)
+    resume_from: str = _spec("str", "")
 
 
 def check_field(cls, key: str, value):

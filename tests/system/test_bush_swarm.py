@@ -112,3 +112,29 @@ def test_kill_9_of_an_expander_mid_stage_changes_nothing(tmp_path):
     assert "expander-1" in run.output  # the loss (or its restart) is reported
     rv = _kust("replay", str(out / "run.mcap"), "--verify", cwd=tmp_path)
     assert rv.returncode == 0, rv.stdout + rv.stderr
+
+
+def test_a_run_stopped_by_ctrl_c_resumes_from_its_recording(tmp_path):
+    prof = _profile(tmp_path, until="bush", keep=30, stages=6)
+    ref = _reference(prof)
+    out = tmp_path / "out"
+    run = KustRun(["--profile", str(prof), "--out", str(out)], cwd=tmp_path)
+    try:
+        assert run.wait_line(lambda line: "stage   3 expand" in line, timeout=300), run.output
+        os.killpg(run.proc.pid, signal.SIGINT)
+        assert run.wait(60) == 130, run.output
+    finally:
+        run.kill_everything()
+    stopped = json.loads((out / "bush.json").read_text())  # what was complete is written
+    assert stopped["interrupted"] and 2 <= len(stopped["stages"]) < len(ref.summaries)
+    assert [s["digest"] for s in stopped["stages"]] == [s.digest for s in ref.summaries[: len(stopped["stages"])]]
+    rv = _kust("replay", str(out / "run.mcap"), "--verify", cwd=tmp_path)
+    assert rv.returncode == 0, rv.stdout + rv.stderr
+    again = _kust("run", "--resume", str(out), cwd=tmp_path)
+    assert again.returncode == 0, again.stdout + again.stderr
+    resumed = tmp_path / "out-resumed"
+    _same_as_grow(resumed, ref)
+    rv = _kust("replay", str(resumed / "run.mcap"), "--verify", cwd=tmp_path)
+    assert rv.returncode == 0 and "resumed from" in rv.stdout, rv.stdout + rv.stderr
+    bad = _kust("run", "--resume", str(out), "--out", str(out), cwd=tmp_path)
+    assert bad.returncode == 2 and "another folder" in bad.stderr
