@@ -173,7 +173,7 @@ class PlanRun:
     def run_summary(self) -> dict:
         co = self.co
         p = self.plan
-        out = {"n_stages": len(p.summaries), "stages": [{k: s[k] for k in ("kind", "stage", "n_tasks", "n_kept", "digest")}
+        out = {"n_stages": len(p.summaries), "stages": [{k: s[k] for k in ("kind", "stage", "n_tasks", "n_kept", "digest", "wall_s")}
                                                          for s in p.summaries],
                "digest": p.summaries[-1]["digest"] if p.summaries else "", "elapsed_s": round(time.monotonic() - co.t_start, 3),
                **co.queue.summary()}
