@@ -115,7 +115,11 @@ def _utc(ns: int) -> str:
 
 
 def _stage_of_tasks(rec: Recording) -> dict:
-    return {t.task_id: t.stage for t in rec.messages(M.Task)}
+    """task id -> (stage, kind): an expansion and its final stage share a stage number."""
+    return {t.task_id: (t.stage, t.kind) for t in rec.messages(M.Task)}
+
+
+_KIND_ORDER = {"screen": 0, "stage1.screen": 0, "expand": 1, "finish": 2, "shoot": 3}
 
 
 def task_history(rec: Recording, task_id: str) -> dict:
@@ -173,23 +177,24 @@ def inspect_report(rec: Recording, top: int = 10, task: Optional[str] = None) ->
     stages: dict = defaultdict(lambda: {"tasks_issued": 0, "task_ids": set(), "results": 0, "result_ids": set(),
                                         "failures": 0, "summary": None})
     for t in rec.messages(M.Task):
-        s = stages[t.stage]
+        s = stages[(t.stage, t.kind)]
         s["tasks_issued"] += 1
         s["task_ids"].add(t.task_id)
     for r in rec.messages(M.TaskResult):
-        s = stages[stage_of.get(r.task_id, -1)]
+        s = stages[stage_of.get(r.task_id, (-1, ""))]
         s["results"] += 1
         s["result_ids"].add(r.task_id)
     for f in rec.messages(M.TaskFailure):
-        stages[stage_of.get(f.task_id, -1)]["failures"] += 1
+        stages[stage_of.get(f.task_id, (-1, ""))]["failures"] += 1
     for ss in rec.messages(M.StageSummary):
-        stages[ss.stage]["summary"] = {"n_tasks": ss.n_tasks, "n_results": ss.n_results, "n_failures": ss.n_failures,
+        kind = ss.kind or next((k for (st, k) in stages if st == ss.stage), "")
+        stages[(ss.stage, kind)]["summary"] = {"n_tasks": ss.n_tasks, "n_results": ss.n_results, "n_failures": ss.n_failures,
                                        "n_reissued": ss.n_reissued, "n_kept": ss.n_kept, "digest": ss.digest,
                                        "best": list(ss.best)}
     stage_rows = []
-    for stage in sorted(stages):
-        s = stages[stage]
-        stage_rows.append({"stage": stage, "tasks": len(s["task_ids"]), "task_messages": s["tasks_issued"],
+    for stage, kind in sorted(stages, key=lambda sk: (sk[0], _KIND_ORDER.get(sk[1], 9), sk[1])):
+        s = stages[(stage, kind)]
+        stage_rows.append({"stage": stage, "kind": kind, "tasks": len(s["task_ids"]), "task_messages": s["tasks_issued"],
                            "reissues": s["tasks_issued"] - len(s["task_ids"]), "result_messages": s["results"],
                            "tasks_with_result": len(s["result_ids"]), "failure_messages": s["failures"],
                            "summary": s["summary"]})
@@ -296,7 +301,7 @@ def format_inspect(rep: dict) -> str:
     if not rep["stages"]:
         out.append("  none")
     for s in rep["stages"]:
-        label = f"stage {s['stage']}" if s["stage"] >= 0 else "unknown stage"
+        label = (f"stage {s['stage']}" + (f" {s['kind']}" if s.get("kind") else "")) if s["stage"] >= 0 else "unknown stage"
         out.append(f"  {label}: {s['tasks']} tasks ({s['reissues']} re-issues), {s['tasks_with_result']} with a result "
                    f"({s['result_messages']} result messages), {s['failure_messages']} failures")
         if s["summary"]:
@@ -304,7 +309,13 @@ def format_inspect(rep: dict) -> str:
             out.append(f"    summary: n_tasks {ss['n_tasks']}, n_results {ss['n_results']}, n_failures {ss['n_failures']}, "
                        f"n_reissued {ss['n_reissued']}, n_kept {ss['n_kept']}, digest {ss['digest'][:16]}...")
     out.append("")
-    out.append(f"best launch candidates ({len(rep['best_candidates'])} of {rep['n_candidates']}, lowest |v_inf|):")
+    finals = [s for s in rep["stages"] if s.get("kind") == "finish" and s["summary"]]
+    if finals:
+        out.append(f"best complete tours (after stage {finals[-1]['stage']}):")
+        for b in finals[-1]["summary"]["best"]:
+            out.append(f"  K {b.get('K')}  final mass {b.get('final_mass_kg')} kg  launch MJD {b.get('launch_mjd')}  last {b.get('last')}")
+    if rep["n_candidates"] or not finals:
+        out.append(f"best launch candidates ({len(rep['best_candidates'])} of {rep['n_candidates']}, lowest |v_inf|):")
     for c in rep["best_candidates"]:
         out.append(f"  {c['body']:<12} launch {c['launch_mjd']:.2f}  arrival {c['arrival_mjd']:.2f}  "
                    f"|v_inf| {c['vinf_norm_kms']:.4f} km/s")
