@@ -99,14 +99,4 @@ def _scalars() -> set:
     return {f.name for f in fields(CoordinatorConfig)}
 
 
-def nesting_depth(value, limit: int = 32) -> int:
-    """Depth of nested lists/dicts, counted up to ``limit + 1`` (no recursion: safe on hostile input)."""
-    depth, stack = 0, [(value, 1)]
-    while stack:
-        v, d = stack.pop()
-        if isinstance(v, (list, tuple, dict)):
-            depth = max(depth, d)
-            if depth > limit:
-                return depth
-            stack.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
-    return depth
+from kust.tour.config import nesting_depth  # noqa: E402,F401  (re-exported: one definition)

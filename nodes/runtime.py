@@ -120,19 +120,14 @@ def _parse_value(text: str):
 
 
 def read_toml(path: str) -> dict:
-    """A TOML file, or ValueError with one line (unreadable, not TOML, nested too deep)."""
+    """A TOML file, or ValueError with one line (unreadable, not TOML, nested too deep): kust.tour.config.read_toml."""
+    from kust.errors import InputError
+    from kust.tour.config import read_toml as read
+
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ValueError(f"{path}: expected tables and values nested at most 32 deep") from None
-    if options_mod.nesting_depth(data) > 32:
-        raise ValueError(f"{path}: expected tables and values nested at most 32 deep")
-    return data
+        return read(path)
+    except InputError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def config_from_args(role: str, args: argparse.Namespace) -> NodeConfig:

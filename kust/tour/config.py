@@ -362,15 +362,39 @@ def profile_from_dict(data: dict, path: str = "profile") -> RunProfile:
                       max_restarts, auth, until, shoot, coord)
 
 
-def load_profile(profile: str) -> RunProfile:
-    """Read and resolve a profile (``quick``, ``full`` or a TOML file)."""
-    path = profile_path(profile)
+def nesting_depth(value, limit: int = 32) -> int:
+    """Depth of nested lists/dicts, counted up to ``limit + 1`` (no recursion: safe on hostile input)."""
+    depth, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, (list, tuple, dict)):
+            depth = max(depth, d)
+            if depth > limit:
+                return depth
+            stack.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return depth
+
+
+def read_toml(path) -> dict:
+    """A TOML file, or InputError with one line naming it (unreadable, not TOML, nested over 32 deep)."""
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"{path}: not valid TOML: {exc}") from None
-    return profile_from_dict(data, str(path))
+    except RecursionError:
+        raise InputError(f"{path}: expected tables and values nested at most 32 deep") from None
+    if nesting_depth(data) > 32:
+        raise InputError(f"{path}: expected tables and values nested at most 32 deep")
+    return data
+
+
+def load_profile(profile: str) -> RunProfile:
+    """Read and resolve a profile (``quick``, ``full`` or a TOML file)."""
+    path = profile_path(profile)
+    return profile_from_dict(read_toml(path), str(path))
 
 
 def defaults() -> dict:

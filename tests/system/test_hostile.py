@@ -165,7 +165,7 @@ def test_lost_workers_are_restarted_and_a_lost_recorder_is_reported_with_exit_0(
 def test_config_and_cli_probes_get_one_line_and_exit_2(tmp_path):
     cases = {
         '[screener]\nheartbeat_s = "often"\n': "[screener] heartbeat_s: expected a positive number, got 'often'",
-        "[coordinator]\nlease_sec = 30\n": "[coordinator] lease_sec: unknown key",
+        "[coordinator]\nlease_sec = 30\n": "[coordinator] unknown key 'lease_sec'",
         "[recorder]\nchunk_size = -1\n": "[recorder] chunk_size: expected an integer >= 1024",
         "[shooter]\nprefetch = 3\n": "[shooter] prefetch: expected true or false",
         "[coordinator]\nx = " + "[" * 200 + "]" * 200 + "\n": "nested at most 32 deep",
