@@ -17,9 +17,18 @@ on its own with a non-zero status.
 Trust: the launcher believes only the coordinator. A RunFinished counts only when it decodes, belongs to
 this run and its header names the coordinator (with authentication on, zenoh's access control also
 refuses that key to every other identity); anything else on any key is counted in ``untrusted`` and
-never raises. ``max_restarts``: a local worker that dies while the run is on is started again (same id),
-at most this many times in all (``restarts`` lists them). ``auth``: per-run credentials and access
-control (nodes.access), handed to the children in the environment, never on a command line.
+never raises. ``max_restarts``: a local worker or the recorder that dies while the run is on is started
+again (same id), at most this many times in all (``restarts`` lists them). A new recorder writes a new
+file next to the first (``run.mcap``, then ``run.1.mcap``, ``run.2.mcap``: ``recordings`` lists them in
+order) and names the file it continues in its ``kust.recording`` metadata; the coordinator hands out no
+new work while no recorder is live (for at most its ``recorder_timeout_s``), so the gap between the two
+files holds only what was already under way. ``auth``: per-run credentials and access control
+(nodes.access), handed to the children in the environment, never on a command line.
+
+Across machines: ``listen`` adds endpoints the coordinator listens on besides its 127.0.0.1 one (the
+launcher's own nodes keep using that one); ``remote_workers`` (role -> count) plans identities
+``remote-<role>-<k>`` for workers started elsewhere (``kust node ROLE --connect ...``), which the
+coordinator's access-control rules admit; the launcher does not wait for them.
 """
 
 from __future__ import annotations
@@ -110,7 +119,8 @@ class LocalSwarm:
     def __init__(self, run_id: str, *, workers=None, coordinator_options=None, worker_options=None,
                  recorder_out=None, recorder_options=None, log_stream=sys.stderr, env=None,
                  python: str = sys.executable, grace_s: float = 10.0, ready_timeout_s: float = 120.0,
-                 max_restarts: int = 0, auth: bool = False, per_role_options: bool = False):
+                 max_restarts: int = 0, auth: bool = False, per_role_options: bool = False, listen=(),
+                 remote_workers=None):
         M.Header(run_id=run_id, seq=0, sender="launcher", send_time_ns=0)  # validates the run id
         self.run_id = run_id
         self.workers = dict(workers if workers is not None else {"screener": 2})
@@ -119,6 +129,10 @@ class LocalSwarm:
         self.per_role_options = per_role_options
         self.recorder_out = os.fspath(recorder_out) if recorder_out is not None else None
         self.recorder_options = dict(recorder_options or {})
+        self.recordings: list[str] = [self.recorder_out] if self.recorder_out is not None else []
+        """Every file a recorder of this run was started on, in order (a restarted recorder writes a new one)."""
+        self.listen = tuple(listen)
+        self.remote_workers = {r: int(n) for r, n in dict(remote_workers or {}).items() if int(n) > 0}
         self.log_stream = log_stream
         self.env = dict(env or {})
         self.python = python
@@ -350,7 +364,12 @@ class LocalSwarm:
         for role, n in self.workers.items():
             for k in range(int(n)):
                 nodes[f"{role}-{k + 1}"] = role
+        nodes.update(self.remote_ids())
         return nodes
+
+    def remote_ids(self) -> dict:
+        """node id -> role of the planned remote workers (``remote-<role>-<k>``)."""
+        return {f"remote-{role}-{k + 1}": role for role, n in self.remote_workers.items() for k in range(n)}
 
     def _start(self) -> "LocalSwarm":
         zenoh.init_log_from_env_or(os.environ.get("KUST_ZENOH_LOG", "error"))
@@ -358,7 +377,8 @@ class LocalSwarm:
             self.credentials = access.make_credentials(self.run_id, self.planned_nodes())
         for attempt in range(3):
             self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-            co = self._spawn("coordinator", self.coordinator_id, ["--mode", "router", "--listen", self.endpoint],
+            extra = [a for e in self.listen for a in ("--listen", e)]
+            co = self._spawn("coordinator", self.coordinator_id, ["--mode", "router", "--listen", self.endpoint, *extra],
                              self.coordinator_options)
             try:
                 self._connect_observer()
@@ -424,24 +444,45 @@ class LocalSwarm:
             return None
         return self.finished()
 
-    def restart_dead_workers(self) -> list[str]:
-        """Start again every local worker that died on its own (non-zero status, not signalled by the
-        launcher) while the run is on, within ``max_restarts`` in all. Returns what was done, one line each."""
+    def next_recording(self) -> str:
+        """Where the next recorder writes: ``run.mcap`` -> ``run.1.mcap``, ``run.2.mcap``, ... (a name not taken)."""
+        base, ext = os.path.splitext(self.recordings[0])
+        k = len(self.recordings)
+        while os.path.exists(f"{base}.{k}{ext}"):
+            k += 1
+        return f"{base}.{k}{ext}"
+
+    def restart_dead(self) -> list[str]:
+        """Start again every local worker, and the recorder, that died on its own (non-zero status, not
+        signalled by the launcher) while the run is on, within ``max_restarts`` in all. A worker gets its
+        own command line again; a recorder a new file (``next_recording``) that names the one it continues.
+        Returns what was done, one line each."""
         done = []
         if self.stopped or self.finished_payload is not None:
             return done
-        for node_id in self.worker_ids():
+        ids = self.worker_ids() + ([self.recorder_id] if self.recorder_id in self.children else [])
+        for node_id in ids:
             c = self.children[node_id]
             rc = c.returncode
             if rc is None or rc == 0 or c.signalled or len(self.restarts) >= self.max_restarts:
                 continue
             lost = [*c.lost, rc]
-            new = self._spawn(c.role, node_id, [], {}, {"NUMBA_NUM_THREADS": "1"}, argv=c.argv)
+            n = f"{len(self.restarts) + 1} of at most {self.max_restarts}"
+            if c.role == "recorder":
+                out = self.next_recording()
+                opts = {**self.recorder_options, "out": out, "continues": self.recordings[-1], "part": len(self.recordings)}
+                new = self._spawn("recorder", node_id, ["--mode", "client", "--connect", self.endpoint], opts)
+                self.recordings.append(out)
+                line = f"{node_id} ({c.role}) exited with status {rc}; restarted ({n}), recording from now on to {out}"
+            else:
+                new = self._spawn(c.role, node_id, [], {}, {"NUMBA_NUM_THREADS": "1"}, argv=c.argv)
+                line = f"{node_id} ({c.role}) exited with status {rc}; restarted ({n})"
             new.lost = lost
-            line = f"{node_id} ({c.role}) exited with status {rc}; restarted ({len(self.restarts) + 1} of at most {self.max_restarts})"
             self.restarts.append(line)
             done.append(line)
         return done
+
+    restart_dead_workers = restart_dead  # the name before the recorder was restarted too
 
     def kill_all(self) -> None:
         """SIGKILL every child's process group that may still be running (the last resort; idempotent)."""

@@ -22,6 +22,7 @@ from kust.tour import screening
 from kust.tour.config import load_profile as load_run_profile
 
 from nodes.options import check_options
+from nodes.runtime import check_endpoint
 
 from .local_swarm import Interrupted, LocalSwarm, SwarmError
 
@@ -64,6 +65,7 @@ class _Progress:
         self.stage_lines: list = []  # lines of the stages the coordinator closed, not yet printed
         self.coordinator_id = ""
         self.shooting: dict = {}  # task id -> (stage of the continuation, its parameter)
+        self.shooters: dict = {}  # task id -> the shooter whose steps were seen last
 
     def on_sample(self, key: str, sample) -> None:
         """A tap on the run's messages (zenoh's thread): the coordinator's StageSummary lines, the
@@ -79,6 +81,9 @@ class _Progress:
             elif key.endswith("/steps"):
                 msg = M.decode(sample.payload.to_bytes(), M.ShootingStep)
                 self.shooting[msg.task_id] = (msg.phase, msg.parameter)
+                if self.shooters.get(msg.task_id) != msg.header.sender:  # a task starts, or starts again elsewhere
+                    self.shooters[msg.task_id] = msg.header.sender
+                    self.stage_lines.append(f"shooting: {msg.task_id} on {msg.header.sender} ({msg.phase} {msg.parameter:.3g})")
         except (M.MessageError, TypeError, ValueError, KeyError):  # progress only: a line we cannot make is skipped
             pass
 
@@ -99,7 +104,7 @@ class _Progress:
         fin = swarm.finished()
         if fin is not None and "done" in fin.summary:
             done = fin.summary["done"]
-        alive = sum(1 for i in swarm.worker_ids() if i in swarm.alive)
+        alive = sum(1 for i in [*swarm.worker_ids(), *swarm.remote_ids()] if i in swarm.alive)
         if self.role == "bush":
             cont = ", ".join(f"{t[:9]} {ph} {par:.3g}" for t, (ph, par) in sorted(self.shooting.items()))
             line = (f"{done} tasks done, {alive} worker(s) alive, {time.monotonic() - t0:.1f} s"
@@ -137,13 +142,18 @@ def format_stage(msg) -> str:
 
 def run_job(profile: str = "quick", workers: int | None = None, out=None, record=None, run_id: str | None = None,
             quiet: bool = False, verbose: bool = False, stream=None, timeout_s: float = 3600.0, tours=None,
-            auth: bool | None = None, until: str | None = None) -> int:
+            auth: bool | None = None, until: str | None = None, listen=(), workers_per_role=None,
+            remote_workers=None) -> int:
     """Run the profile's pipeline on a local swarm (``until``: stage1, bush or solution, default the
     profile's) — or, with ``tours``, the low-thrust conversion of those tour files on shooter nodes; returns the exit code: 0 the run finished and its result files match the recorded
     digest (lost workers or a lost recorder are reported, not fatal), 1 the run failed, 130/143 stopped by
     SIGINT/SIGTERM (every process of the run stopped, the recording finished).
 
-    ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control."""
+    ``auth`` (default: the profile's ``[run] auth``, true): per-run credentials and zenoh access control.
+    ``listen``: endpoints the coordinator listens on as well (``tcp/ADDR:PORT``, for workers on other
+    machines); ``workers_per_role``: role -> local worker count, overriding ``workers`` (0: none here);
+    ``remote_workers``: role -> how many workers join from elsewhere (identities ``remote-<role>-<k>``, each
+    with a 0600 credentials file in DIR/remote/ and the command that starts it printed)."""
     stream = stream or sys.stdout
     prof = load_profile(profile, until)
     n_workers = int(workers or prof["workers"])
@@ -189,6 +199,22 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
                             if mode == "solution" else "") + "\n")
         stream.write(f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
         stream.flush()
+    local = _local_workers(roles, n_workers, workers_per_role)
+    remote = dict(remote_workers or {})
+    for r in remote:
+        if r not in roles:
+            raise InputError(f"--remote-workers {r}: expected a role of this run ({', '.join(roles)}), got {r!r}")
+    for e in listen:
+        try:
+            check_endpoint("--listen", e)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        if not str(e).startswith("tcp/") or str(e).rsplit(":", 1)[-1] == "0":
+            raise InputError(f"--listen {e}: expected tcp/ADDR:PORT with a port the workers can be told "
+                             "(TLS across machines: docs/security.md)")
+    for r in roles:
+        if local[r] == 0 and not remote.get(r):
+            _say(stream, quiet, f"  no local {r}: the run waits for {r}s joining from elsewhere (stall_s bounds the wait)")
     role = roles[0] if len(roles) == 1 else "bush"
     progress = _Progress(stream, n_tasks, not quiet, role)
     t0 = time.monotonic()
@@ -198,9 +224,12 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     use_auth = prof["auth"] if auth is None else bool(auth)
     with open(log_path, "w", encoding="utf-8") as log_fh:
         tee = _Tee(log_fh, sys.stderr if verbose else None)
-        swarm = LocalSwarm(run_id, workers={r: n_workers for r in roles}, coordinator_options=coord_opts,
+        swarm = LocalSwarm(run_id, workers=local, coordinator_options=coord_opts,
                            worker_options={r: prof[r] for r in roles}, per_role_options=True, recorder_out=record,
-                           recorder_options=prof["recorder"], log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth)
+                           recorder_options=prof["recorder"], log_stream=tee, max_restarts=prof["max_restarts"], auth=use_auth,
+                           listen=tuple(listen), remote_workers=remote)
+        if listen:
+            remote_commands(swarm, out, stream, quiet)
         swarm.verify = lambda fin: verify_outputs(fin, out, role)
         progress.coordinator_id = swarm.coordinator_id
         swarm.add_tap(progress.on_sample)
@@ -211,8 +240,8 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
                     deadline = time.monotonic() + timeout_s
                     while finished is None and time.monotonic() < deadline:
                         finished = swarm.wait_finished(timeout=0.5)
-                        for line in swarm.restart_dead_workers():
-                            _say(stream, quiet, f"worker lost: {line}")
+                        for line in swarm.restart_dead():
+                            _say(stream, quiet, f"{'recorder' if line.startswith(swarm.recorder_id + ' ') else 'worker'} lost: {line}")
                         progress.show(swarm, t0)
                     progress.show(swarm, t0, final=True)
             except SwarmError as exc:
@@ -229,7 +258,7 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
     if interrupted is not None:
         name = signal.Signals(interrupted).name
         stream.write(f"\nkust run {run_id}: interrupted by {name} after {elapsed:.1f} s; every process of the run stopped"
-                     f"\n  recording         {record}\n  node logs         {log_path}\n")
+                     + "".join(f"\n  recording         {r}" for r in swarm.recordings) + f"\n  node logs         {log_path}\n")
         stream.flush()
         return EXIT_SIGNAL[interrupted]
     losses = swarm.losses()
@@ -244,11 +273,12 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
         if problem:
             problems.append(problem)
     write_run_summary(out / "summary.json", run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses)
+    recordings = recording_lines(swarm)
     made = []
     if finished is not None and mode != "stage1":
         more, made = write_plots_and_report(out)
         made += [f"warning: {m}" for m in more]  # the results stand; only their pictures are missing
-    rc = _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, swarm.restarts)
+    rc = _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, recordings, log_path, losses, swarm.restarts)
     for line in made:
         _say(stream, quiet, line)
     return rc
@@ -272,16 +302,84 @@ def write_plots_and_report(out: Path) -> tuple:
 
 def write_run_summary(path: Path, run_id, prof, mode, finished, problems, elapsed, n_workers, roles, swarm, losses) -> None:
     """DIR/summary.json: what the run did (the coordinator's RunFinished summary and outputs), how long it
-    took, the messages seen per topic, lost and restarted workers, problems."""
+    took, the messages seen per topic, lost and restarted workers, problems, the workers per role (local
+    and planned remote ones) and the recordings (``recordings``: every file in order, see recordings_doc)."""
     doc = {"format": "kust.run/1", "run_id": run_id, "profile": prof["name"], "profile_path": prof["path"], "until": mode,
            "status": finished.status if finished is not None else "did not finish",
            "ok": finished is not None and finished.status == "ok" and not problems, "elapsed_s": round(elapsed, 3),
            "workers_per_role": n_workers, "roles": list(roles), "summary": finished.summary if finished is not None else {},
            "outputs": finished.outputs if finished is not None else {}, "message_counts": dict(sorted(swarm.counts.items())),
-           "losses": list(losses), "restarts": list(swarm.restarts), "problems": list(problems)}
+           "losses": list(losses), "restarts": list(swarm.restarts), "problems": list(problems),
+           "workers": {r: int(n) for r, n in swarm.workers.items()}, "remote_workers": swarm.remote_ids(),
+           "listen": list(swarm.listen), "recordings": recordings_doc(swarm)}
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(doc, indent=1, default=str) + "\n")
     tmp.replace(path)
+
+
+def _local_workers(roles, n_workers: int, per_role) -> dict:
+    """role -> local worker count: ``n_workers`` each, except where ``per_role`` says otherwise."""
+    local = {r: n_workers for r in roles}
+    for r, n in dict(per_role or {}).items():
+        if r not in local:
+            raise InputError(f"--workers-per-role {r}={n}: expected a role of this run ({', '.join(roles)}), got {r!r}")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise InputError(f"--workers-per-role {r}={n}: expected a count >= 0")
+        local[r] = n
+    return local
+
+
+def remote_commands(swarm: LocalSwarm, out: Path, stream, quiet: bool) -> list:
+    """Credentials for the planned remote workers (DIR/remote/<id>.auth.json, 0600, each its own identity
+    only) and the command that starts each of them on another machine; printed, and returned."""
+    from nodes import access
+
+    ids = swarm.remote_ids()
+    paths = {}
+    if swarm.auth:
+        if swarm.credentials is None:
+            swarm.credentials = access.make_credentials(swarm.run_id, swarm.planned_nodes())
+        paths = access.write_auth_files(swarm.credentials, str(out / "remote"), only=ids)
+    endpoint = swarm.listen[0]
+    cmds = []
+    for nid, role in ids.items():
+        auth = f" --auth {paths[nid]}" if nid in paths else ""
+        cmds.append(f"kust node {role} --run {swarm.run_id} --id {nid} --mode client --connect {endpoint}{auth}")
+    _say(stream, quiet, f"  coordinator also listens on {', '.join(swarm.listen)}")
+    if cmds:
+        _say(stream, quiet, "  remote workers join with (copy each credentials file to its machine only, mode 0600):")
+        for c in cmds:
+            _say(stream, quiet, f"    {c}")
+    elif not quiet:
+        _say(stream, quiet, "  no remote workers planned (--remote-workers ROLE=N): with authentication on, none can join")
+    return cmds
+
+
+def recordings_doc(swarm: LocalSwarm) -> list:
+    """The recordings of the run in order: path, part (0 the first), whether it ends with the run, and
+    the recorder incarnation that wrote it died (``lost``: the file may be truncated)."""
+    files = list(swarm.recordings)
+    out = []
+    for k, path in enumerate(files):
+        out.append({"path": str(path), "part": k, "lost": k < len(files) - 1, "continues": str(files[k - 1]) if k else ""})
+    if out:
+        rec = swarm.children.get(swarm.recorder_id)
+        last_lost = rec is not None and rec.returncode not in (None, 0) and not rec.signalled
+        out[-1]["lost"] = last_lost
+    return out
+
+
+def recording_lines(swarm: LocalSwarm) -> list:
+    """What the summary prints about the recordings, one line each."""
+    docs = recordings_doc(swarm)
+    if len(docs) == 1:
+        return [f"  recording         {docs[0]['path']}" + (" (incomplete: its recorder died)" if docs[0]["lost"] else "")]
+    lines = []
+    for d in docs:
+        what = "from the start" if d["part"] == 0 else "from its recorder's start"
+        what += " until its recorder died (may be truncated)" if d["lost"] else " to the end of the run"
+        lines.append(f"  recording {d['part']:<7} {d['path']} ({what})")
+    return lines
 
 
 def _say(stream, quiet, line):
@@ -330,7 +428,7 @@ def verify_outputs(finished, out: Path, role: str) -> str:
     return ""
 
 
-def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, record, log_path, losses, ok) -> int:
+def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, recordings, log_path, losses, ok) -> int:
     w = stream.write
     s = finished.summary
     w(f"kust run {run_id}: {finished.status} in {elapsed:.1f} s with {n_workers} worker(s) per role, {s['n_stages']} stages\n")
@@ -351,13 +449,24 @@ def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, 
     w(f"  digest            {s['digest']}\n")
     for name, path in sorted(finished.outputs.items()):
         w(f"  {name:<17} {path}\n")
-    w(f"  recording         {record}\n  node logs         {log_path}\n")
-    for p in losses:
-        w(f"lost: {p}\n")
+    _write_recordings(w, recordings, log_path, losses)
     for p in problems:
         w(f"problem: {p}\n")
     stream.flush()
     return 0 if ok else 1
+
+
+def _write_recordings(w, recordings, log_path, losses) -> None:
+    for line in recordings:
+        w(line + "\n")
+    w(f"  node logs         {log_path}\n")
+    for p in losses:
+        w(f"lost: {p}\n")
+    if len(recordings) > 1:
+        w(f"note: the recorder was restarted; the run's recording is the {len(recordings)} files above, in order "
+          "(what was sent while no recorder was live is in none of them)\n")
+    elif any(p.startswith("recorder ") for p in losses):
+        w("lost: the recording is incomplete (its recorder died); the result files are complete\n")
 
 
 class _Tee:
@@ -373,16 +482,16 @@ class _Tee:
             s.flush()
 
 
-def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses=(), restarts=()) -> int:
+def _summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, recordings, log_path, losses=(), restarts=()) -> int:
     ok = finished is not None and finished.status == "ok" and not problems
     try:
-        return _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, ok)
+        return _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, recordings, log_path, losses, ok)
     except (KeyError, TypeError, ValueError) as exc:  # a summary we cannot print is not a crash
         stream.write(f"kust run {run_id}: {finished.status if finished else 'no result'}; summary not printable ({exc})\n")
         return 0 if ok else 1
 
 
-def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, record, log_path, losses, ok) -> int:
+def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers, size, recordings, log_path, losses, ok) -> int:
     if quiet and ok:
         return 0
     w = stream.write
@@ -391,7 +500,7 @@ def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers
     else:
         s = finished.summary
         if "n_stages" in s and "stages" in s and finished.status == "ok":
-            return _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, record, log_path, losses, ok)
+            return _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, recordings, log_path, losses, ok)
         shooting = size is None
         what, who = ("shooting", "shooter") if shooting else ("stage 1", "screener")
         w(f"kust run {run_id}: {what} {finished.status} in {elapsed:.1f} s with {n_workers} {who}(s)\n")
@@ -417,11 +526,7 @@ def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers
             w(f"  {s}\n")
         for name, path in sorted(finished.outputs.items()):
             w(f"  {name:<17} {path}\n")
-    w(f"  recording         {record}\n  node logs         {log_path}\n")
-    for p in losses:
-        w(f"lost: {p}\n")
-    if any(p.startswith("recorder ") for p in losses):
-        w(f"lost: the recording {record} is incomplete (its recorder died); the result files are complete\n")
+    _write_recordings(w, recordings, log_path, losses)
     for p in problems:
         w(f"problem: {p}\n")
     stream.flush()

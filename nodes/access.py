@@ -228,12 +228,13 @@ class RouterAuth:
         self.path = self.dir = None
 
 
-def write_auth_files(creds: Credentials, out_dir: str) -> dict:
-    """One 0600 file per node (``<node id>.auth.json``) in ``out_dir`` (made 0700); node id -> path."""
+def write_auth_files(creds: Credentials, out_dir: str, only=None) -> dict:
+    """One 0600 file per node (``<node id>.auth.json``) in ``out_dir`` (made 0700); node id -> path.
+    ``only``: just these node ids (``kust run --remote-workers``: the workers that join from elsewhere)."""
     os.makedirs(out_dir, mode=0o700, exist_ok=True)
     os.chmod(out_dir, 0o700)
     paths = {}
-    for node_id in creds.identities:
+    for node_id in (creds.identities if only is None else list(only)):
         path = os.path.join(out_dir, f"{node_id}.auth.json")
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as fh:

@@ -20,10 +20,15 @@ def _node(args) -> int:
     from . import access
 
     try:
+        doc = access.auth_from_file(args.auth_file) if args.auth_file else None
+        if doc is not None and not args.node_id:
+            args.node_id = doc["user"]  # the identity the file is for (kust run --remote-workers prints both)
         cfg = config_from_args(args.role, args)
-        doc = access.auth_from_file(cfg.auth_file) if cfg.auth_file else None
         if doc is not None and doc["run_id"] != cfg.run_id:
             raise ValueError(f"{cfg.auth_file}: expected credentials for run {cfg.run_id!r}, got run {doc['run_id']!r}")
+        if doc is not None and (doc["user"] != cfg.node_id or doc["role"] != args.role):
+            raise ValueError(f"{cfg.auth_file}: expected credentials for {args.role} {cfg.node_id!r}, "
+                             f"got {doc['role']} {doc['user']!r}")
     except ValueError as exc:
         raise InputError(str(exc)) from None
     return run_node(cfg)
@@ -92,7 +97,26 @@ def register_run(parser):
                              "low-thrust conversion of its best tours (solution/); default: the profile's [run] until, else solution")
     parser.add_argument("--no-auth", dest="auth", action="store_false", default=None,
                         help="no per-run credentials and access control (default: on; docs/security.md)")
+    parser.add_argument("--listen", action="append", default=[], metavar="tcp/ADDR:PORT",
+                        help="the coordinator listens here as well, for workers on other machines (the local nodes keep "
+                             "using 127.0.0.1); prints the command that starts each --remote-workers worker")
+    parser.add_argument("--remote-workers", default="", metavar="ROLE=N,...",
+                        help="workers that join from other machines, e.g. expander=2,shooter=1: identities remote-<role>-<k>, "
+                             "each with a 0600 credentials file in DIR/remote/ the coordinator admits")
+    parser.add_argument("--workers-per-role", default="", metavar="ROLE=N,...",
+                        help="local workers of a role, overriding --workers (0: none on this machine), e.g. expander=0")
     parser.set_defaults(func=_run)
+
+
+def role_counts(text: str, flag: str) -> dict:
+    """``expander=2,shooter=1`` -> {"expander": 2, "shooter": 1}; InputError naming ``flag`` otherwise."""
+    out = {}
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        role, _, n = item.partition("=")
+        if role not in ROLES or role in ("coordinator", "recorder") or not n.strip().isdigit():
+            raise InputError(f"{flag}: expected ROLE=N with ROLE screener, expander or shooter and N >= 0, got {item!r}")
+        out[role] = int(n)
+    return out
 
 
 def _run(args) -> int:
@@ -100,6 +124,10 @@ def _run(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
+    remote = role_counts(args.remote_workers, "--remote-workers")
+    if remote and not args.listen:
+        raise InputError("--remote-workers: expected --listen tcp/ADDR:PORT too (where the remote workers connect)")
     return run_job(profile=args.profile, workers=args.workers, out=args.out, record=args.record,
                    run_id=args.run_id, quiet=args.quiet, verbose=args.verbose, stream=sys.stdout, tours=args.tours,
-                   auth=args.auth, until=args.until)
+                   auth=args.auth, until=args.until, listen=tuple(args.listen), remote_workers=remote,
+                   workers_per_role=role_counts(args.workers_per_role, "--workers-per-role"))

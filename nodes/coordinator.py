@@ -13,7 +13,9 @@ Options (the ``[coordinator]`` table of a profile, or ``--set key=value``):
   (kust.indirect.stage); the best validated solution goes to ``<out_dir>/solution/``;
 - ``out_dir`` (str): where stage1.json (or solution/) is written (nothing is written when empty);
 - ``require_recorder`` (bool, default false): hand out no work until a recorder's liveliness token is
-  seen (then everything from RunConfig on is recorded); ``recorder_timeout_s`` (default 60);
+  seen (then everything from RunConfig on is recorded); ``recorder_timeout_s`` (default 60); with it,
+  while the run is on and no recorder is live (it died; the launcher starts another), no new task is
+  handed out for up to ``recorder_timeout_s``, so little goes unrecorded; then the run goes on without;
 - ``lease_s`` (default 60), ``max_failures`` (default 3), ``max_reissues`` (default 5),
   ``retry_after_s`` (the none_yet back-off told to workers, default 0.2);
 - ``linger_s`` (default 5): after RunFinished keep answering ``run_over`` until every worker token
@@ -92,6 +94,7 @@ class Coordinator:
         self.finished_at = 0.0
         self.t_start = time.monotonic()
         self.t_recorder_wait = time.monotonic()
+        self.t_recorder_lost = None  # when the last live recorder went away while the run was on
         if self.plan is not None:
             return
         size = screening.grid_size(self.grid)
@@ -150,7 +153,7 @@ class Coordinator:
             return None
         if self.phase in ("finished",):
             return node.make_query(M.WorkReply, req.id, status="run_over")
-        if self.phase != "running" or req.role != self.role:
+        if self.phase != "running" or req.role != self.role or self._holding_for_recorder():
             return node.make_query(M.WorkReply, req.id, status="none_yet", retry_after_s=self.retry_after_s)
         a = self.queue.assign(req.worker_id, time.monotonic())
         if a is None:
@@ -162,6 +165,17 @@ class Coordinator:
         if a.attempt > 1:
             self.log.info("re-issued %s (attempt %d) to %s", a.task_id, a.attempt, a.worker_id)
         return node.make_query(M.WorkReply, req.id, status="task", task=task)
+
+    def _holding_for_recorder(self) -> bool:
+        """True while new work waits for a recorder: one was required, the last one went away while the
+        run was on, and less than ``recorder_timeout_s`` has passed since."""
+        if not self.require_recorder or self.recorders or self.t_recorder_lost is None:
+            return False
+        if time.monotonic() - self.t_recorder_lost < self.recorder_timeout_s:
+            return True
+        self.log.warning("no recorder for %.0f s: handing out work again, unrecorded", self.recorder_timeout_s)
+        self.t_recorder_lost = None
+        return False
 
     def on_result(self, sample) -> None:
         msg = self.node.decode_sample(sample, M.TaskResult)
@@ -238,9 +252,15 @@ class Coordinator:
             group.add(node_id)
             if group is self.workers:
                 self.queue.worker_alive(node_id, time.monotonic())
+            elif self.t_recorder_lost is not None:
+                self.log.info("recorder %s is back after %.1f s: handing out work again", node_id, time.monotonic() - self.t_recorder_lost)
+                self.t_recorder_lost = None
             self.log.info("%s %s is alive", role, node_id)
         else:
             group.discard(node_id)
+            if group is self.recorders and not group and self.require_recorder and self.phase == "running":
+                self.t_recorder_lost = time.monotonic()
+                self.log.warning("no recorder is live: no new work until one is back (at most %.0f s)", self.recorder_timeout_s)
             outs = self.queue.worker_lost(node_id)
             self.log.info("%s %s is gone%s", role, node_id,
                           f"; re-queued {[o.task_id for o in outs]}" if outs else "")

@@ -60,7 +60,7 @@ ROLE_OPTIONS = {
     "expander": dict(_WORKER),
     "recorder": {
         "out": _str, "chunk_size": _int(1024), "flush_interval_s": _num(), "queue": _int(1), "drain_s": _num(allow_zero=True),
-        "exit_on_finished": _bool, "writer_process": _bool,
+        "exit_on_finished": _bool, "writer_process": _bool, "continues": _str, "part": _int(0),
     },
 }
 

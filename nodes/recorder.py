@@ -17,6 +17,11 @@ Layout of the file (``profile="kust"``):
   ``kust.run_config`` when the run's RunConfig message arrives (profile, resolved config, versions as
   JSON), and ``kust.counts`` at the end (messages written and rejected per key, as JSON). A file
   without ``kust.counts`` (or without an MCAP footer) was not finished: its recorder died.
+- a recorder started again after the first one died (option ``continues``: the file it continues, and
+  ``part``: 1, 2, ...) writes a file of its own from the moment it subscribes: its ``kust.recording``
+  names ``continues`` and ``part``, and it copies the earlier file's ``kust.run_config`` (with
+  ``copied_from``), so each part says which run and config it belongs to. Only the chain of files
+  together holds the run, less what was sent while no recorder was live.
 
 Chunks are zstd-compressed, closed at ``chunk_size`` bytes (default 256 KiB) or ``flush_interval_s``
 after their first message (default 1 s), and written straight to the OS (no user-space buffer), so a
@@ -142,7 +147,7 @@ class RunRecorder:
 
     def __init__(self, path: str, run_id: str, *, chunk_size: int = DEFAULT_CHUNK_SIZE,
                  flush_interval_s: Optional[float] = DEFAULT_FLUSH_INTERVAL_S, recorder_config: Optional[dict] = None,
-                 node_id: str = "recorder"):
+                 node_id: str = "recorder", continues: str = "", part: int = 0):
         if not messages.is_ident(run_id):
             raise ValueError(f"run id: expected an id without '/', '*', '$', '?', '#' or spaces, got {run_id!r}")
         self.path = str(path)
@@ -173,7 +178,12 @@ class RunRecorder:
             "liveliness": f"channel kust/{run_id}/alive ({messages.LivelinessChange.TYPE})",
             "rejected": f"channels kust/{run_id}/rejected/raw/<original key> ({RAW_ENCODING})",
             "chunk_size": str(chunk_size), "flush_interval_s": str(flush_interval_s),
+            "part": str(int(part)), "continues": str(continues or ""),
         })
+        if continues:
+            earlier = previous_run_config(continues)
+            if earlier is not None:
+                self._writer.add_metadata("kust.run_config", {**earlier, "copied_from": str(continues)})
 
     # -- channels ------------------------------------------------------------------------------------
     def _channel_for(self, topic: str, cls) -> int:
@@ -443,6 +453,19 @@ def scan_recording(path: str, scan: Optional[RecordingScan] = None) -> Iterator[
         scan.problem = f"no MCAP footer (file of {scan.file_size} bytes ends after a complete record)"
 
 
+def previous_run_config(path: str) -> Optional[dict]:
+    """The ``kust.run_config`` metadata of an earlier recording of the run (finished or not), or None.
+    Chunks are skipped undecompressed: the record comes early in the file."""
+    try:
+        with open(path, "rb") as fh:
+            for record in StreamReader(fh, emit_chunks=True, validate_crcs=False).records:
+                if isinstance(record, Metadata) and record.name == "kust.run_config":
+                    return dict(record.metadata)
+    except Exception as exc:  # a missing or torn file: the new part simply has no copy
+        log.warning("no kust.run_config copied from %s: %s", path, exc)
+    return None
+
+
 def _truncation_text(exc: Exception, pos: int, size: int) -> str:
     if pos == size:
         return f"no MCAP footer: the file ends after a complete record at byte {size} (its writer did not finish)"
@@ -605,7 +628,8 @@ def run(cfg, stop: threading.Event) -> int:
     Options (cfg.options): ``out`` (path of the .mcap, default recordings/<run>.mcap), ``chunk_size``
     (bytes), ``flush_interval_s``, ``queue`` (FIFO capacity in samples), ``drain_s`` (quiet time that
     ends the drain after stop), ``exit_on_finished`` (stop by itself once RunFinished is recorded),
-    ``writer_process`` (default true: MCAP writing in a child process; false: in this process).
+    ``writer_process`` (default true: MCAP writing in a child process; false: in this process),
+    ``continues`` and ``part`` (a recorder that replaces a dead one: the file it continues, its number).
 
     This process only receives: samples wait in a bounded FIFO (zenoh's thread blocks when it is full,
     pushing back on BLOCK publishers: nothing is dropped) and go, in batches, to the writer process, which
@@ -629,7 +653,8 @@ def run(cfg, stop: threading.Event) -> int:
     prefix = f"kust/{cfg.run_id}/"
 
     params = dict(path=out, run_id=cfg.run_id, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-                  recorder_config=cfg.as_dict(), node_id=cfg.node_id)
+                  recorder_config=cfg.as_dict(), node_id=cfg.node_id, continues=str(opts.get("continues", "") or ""),
+                  part=int(opts.get("part", 0)))
     sink = WriterProcess(**params) if in_child else _InProcess(**params)
     status = "finished"
     cpu0 = _cpu_s()
