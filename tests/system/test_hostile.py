@@ -146,7 +146,7 @@ def test_without_authentication_forged_and_garbage_runfinished_and_a_rogue_queue
     assert "ignored" in run.output and "the coordinator did not send" in run.output, run.output
 
 
-def test_lost_workers_are_restarted_and_a_lost_recorder_is_reported_with_exit_0(tmp_path, reference):
+def test_lost_workers_and_a_lost_recorder_are_restarted_with_exit_0(tmp_path, reference):
     run = _run(tmp_path)
     try:
         _up(run)
@@ -158,8 +158,9 @@ def test_lost_workers_are_restarted_and_a_lost_recorder_is_reported_with_exit_0(
         run.kill_everything()
     out = run.output
     assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
-    assert out.count("restarted (") == 2, out
-    assert "lost: recorder (recorder) exited with status -9" in out and "recording" in out and "incomplete" in out, out
+    assert out.count("restarted (") == 3, out
+    assert "lost: recorder (recorder) exited with status -9 (restarted)" in out, out
+    assert f"recording from now on to {tmp_path / 'out' / 'run.1.mcap'}" in out and "note: the recorder was restarted" in out, out
 
 
 def test_config_and_cli_probes_get_one_line_and_exit_2(tmp_path):
