@@ -262,3 +262,29 @@ def test_sigterm_is_a_clean_shutdown(harness):
     assert finished.wait_for(lambda it: len(it) == 1, 5)
     assert finished.decoded(M.RunFinished)[0].status == "stopped"
     assert p.wait_log(lambda log: "signal SIGTERM" in log), p.log
+
+
+def test_no_new_work_while_no_recorder_is_live_then_on_again(harness):
+    """With require_recorder, the loss of the last recorder holds new work back until a recorder is live
+    again (a restarted one records from then on), and for at most recorder_timeout_s."""
+    h = harness
+    grid = {"bodies": ["2007FS3", "2008CE119", "65733", "3361", "1580", "1620"], "chunk_bodies": 1}  # 6 tasks
+    p = _start(h, stage1=grid, require_recorder=True, recorder_timeout_s=4.0, max_held=10)
+    h.collect(f"kust/{h.run_id}/config")  # the test session records RunConfig, as a recorder would
+    rec = h.token("rec", role="recorder")
+    assert p.wait_log(lambda log: "run " in log and " open: " in log, 15.0), p.log
+    assert h.request("w1").status == "task"
+    rec.undeclare()
+    del h._tokens["rec"]
+    assert p.wait_log(lambda log: "no recorder is live: no new work" in log, 10.0), p.log
+    assert h.request("w1").status == "none_yet"
+    h.token("rec", role="recorder")  # a new recorder
+    assert p.wait_log(lambda log: "recorder rec is back after" in log, 10.0), p.log
+    assert h.request("w1").status == "task"
+    h._tokens.pop("rec").undeclare()
+    assert p.wait_log(lambda log: log.count("no recorder is live: no new work") == 2, 10.0), p.log
+    assert h.request("w1").status == "none_yet"
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and h.request("w1").status != "task":  # recorder_timeout_s passed: on without
+        time.sleep(0.2)
+    assert "handing out work again, unrecorded" in p.log, p.log
