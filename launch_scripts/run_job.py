@@ -197,7 +197,11 @@ def run_job(profile: str = "quick", workers: int | None = None, out=None, record
             stream.write(f"  then the bush: beam B = {b['prune']['keep']}, up to {b['prune']['max_stages']} stages"
                          + (f"; then the low-thrust conversion of the best {prof['coordinator']['shoot']['top']} tour(s)"
                             if mode == "solution" else "") + "\n")
-        stream.write(f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
+        per = _local_workers(roles, n_workers, workers_per_role)
+        if len(set(per.values())) == 1:
+            stream.write(f"  {n_workers} worker(s) of each role: {', '.join(roles)}\n")
+        else:
+            stream.write(f"  local workers: {', '.join(f'{n} {r}(s)' for r, n in per.items())}\n")
         stream.flush()
     local = _local_workers(roles, n_workers, workers_per_role)
     remote = dict(remote_workers or {})
