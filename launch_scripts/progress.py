@@ -50,6 +50,7 @@ class Progress:
         self.coordinator_id = ""
         self.stage_lines: deque = deque()  # lines of closed stages, not yet printed
         self.shooting: dict = {}  # task id -> (continuation stage, parameter)
+        self.shooters: dict = {}  # task id -> the shooter whose steps were seen last
         self.busy: dict = {}  # node id -> current task ('' when idle)
         self.open_stage = ""
         self.kept = None
@@ -79,6 +80,9 @@ class Progress:
             elif key.endswith("/steps"):
                 msg = M.decode(payload, M.ShootingStep)
                 self.shooting[msg.task_id] = (msg.phase, msg.parameter)
+                if self.shooters.get(msg.task_id) != msg.header.sender:  # a task starts, or starts again elsewhere
+                    self.shooters[msg.task_id] = msg.header.sender
+                    self.stage_lines.append(f"shooting: {msg.task_id} on {msg.header.sender} ({msg.phase} {msg.parameter:.3g})")
         except (M.MessageError, TypeError, ValueError, KeyError):  # progress only: what we cannot read is skipped
             pass
 
@@ -111,7 +115,7 @@ class Progress:
         self.rate.append((now, done))
         (ta, da), (tb, db) = self.rate[0], self.rate[-1]
         per_s = (db - da) / (tb - ta) if tb > ta else 0.0
-        alive = sum(1 for i in swarm.worker_ids() if i in swarm.alive)
+        alive = sum(1 for i in [*swarm.worker_ids(), *swarm.remote_ids()] if i in swarm.alive)
         busy = sum(1 for i, t in self.busy.items() if t and i in swarm.alive)
         elapsed = now - t0
         parts = []
