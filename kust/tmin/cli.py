@@ -62,6 +62,11 @@ def register(parser):
     p.add_argument("--m0", type=float, default=None, help="initial mass, kg (default: GTOC4 1500)")
     p.add_argument("--isp", type=float, default=None, help="specific impulse, s (default: GTOC4 3000)")
     p.add_argument("--tmax", type=float, default=None, help="available thrust, N (default: GTOC4 0.135)")
+    p.add_argument("--free-flyby", action="store_true",
+                   help="choose the flyby velocities (and the launch v_inf within 4 km/s) to lower the largest leg T_min "
+                        "(kust.tmin.flyby_velocities); the legs still meet, so the verdict stays sufficient")
+    p.add_argument("--keep-launch", action="store_true", help="with --free-flyby: keep the launch v_inf of the fixed test")
+    p.add_argument("--passes", type=int, default=None, help="with --free-flyby: calibrated surrogate solves after the first (default 3)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_tour)
 
@@ -194,6 +199,8 @@ def _tour(args) -> int:
         raise InputError(f"--max-revs: expected an integer in [0, 20], got {args.max_revs}")
     if not (math.isfinite(args.share) and 0.0 <= args.share <= 1.0):
         raise InputError(f"--share: expected a fraction in [0, 1], got {args.share}")
+    if args.free_flyby:
+        return _tour_free(args, tour, legs)
     res = tour_leg_tmin(tour, share=args.share, legs=legs, m0=args.m0, isp=args.isp, tmax=args.tmax, max_revs=args.max_revs,
                         all_arcs=args.all_arcs)
     out = res.to_dict()
@@ -230,6 +237,58 @@ def _tour(args) -> int:
         mxs = out["max_thrust_shown_N"]
         print("some leg did not converge" + ("" if mxs is None else f"; with the OM bound there the largest thrust is {mxs:.5f} N")
               + (": the tour is " + ("feasible" if res.feasible else "not shown feasible") if legs is None else ""))
+    return 0 if ok else 1
+
+
+def _tour_free(args, tour, legs) -> int:
+    from .flyby_velocities import PASSES, optimise_flyby_velocities
+
+    passes = PASSES if args.passes is None else args.passes
+    if not (0 <= passes <= 20):
+        raise InputError(f"--passes: expected an integer in [0, 20], got {passes}")
+    fr = optimise_flyby_velocities(tour, share=args.share, legs=legs, free_launch=not args.keep_launch, passes=passes, m0=args.m0,
+                                   isp=args.isp, tmax=args.tmax, max_revs=args.max_revs, all_arcs=args.all_arcs)
+    res = fr.best
+    out = fr.to_dict()
+    if legs is None:
+        ok = res.feasible
+    else:
+        ok = all(lg["thrust_chained_n"] is not None and lg["thrust_chained_n"] <= res.tmax_n for lg in res.legs)
+    if args.json:
+        print(json.dumps(out))
+        return 0 if ok else 1
+    fx = out.get("fixed")
+    print(f"tour {res.source}: {len(res.legs)} legs, free velocities at {len(fr.free)} bodies"
+          f"{' (with the launch)' if 0 in fr.free else ''}, launch |v_inf| {out['launch_vinf_norm_kms']:.3f} km/s, Tmax {res.tmax_n} N")
+    print(f"  {'leg':>3s} {'from':>10s} {'to':>10s} {'days':>7s} {'fixed N':>9s} {'proxy N':>9s} {'Tmin N':>9s} {'chained N':>9s}")
+    fixed_by = {lg["index"]: lg["tmin_n"] for lg in fx["legs"]} if fx else {}
+    for lg in res.legs:
+        b0, b1 = lg["bodies"]
+        f = fixed_by.get(lg["index"])
+        fs = f"{f:9.5f}" if f is not None else f"{'-':>9s}"
+        if lg["tmin_chained_n"] is None:
+            bound = "" if lg["thrust_chained_n"] is None else f" (flown by the OM trajectory with {lg['thrust_chained_n']:.5f} N)"
+            print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjdf'] - lg['mjd0']:7.2f} {fs} {lg['proxy_n']:9.5f}  not converged{bound}")
+            continue
+        flag = "  > Tmax" if lg["tmin_chained_n"] > res.tmax_n else ""
+        print(f"  {lg['index']:3d} {b0:>10s} {b1:>10s} {lg['mjdf'] - lg['mjd0']:7.2f} {fs} {lg['proxy_n']:9.5f} {lg['tmin_n']:9.5f} "
+              f"{lg['tmin_chained_n']:9.5f}{flag}")
+    for h in fr.passes:
+        if h["pass"] == "fixed":
+            print(f"  fixed velocities: largest Tmin {h['max_tmin_ref_n']:.5f} N, {h['seconds']:.1f} s")
+        else:
+            print(f"  pass {h['pass']}: SLSQP {h['slsqp_iterations']} iterations, largest weighted proxy {h['max_weighted_proxy_n']:.5f} N, "
+                  f"largest thrust shown {h['max_thrust_shown_n']:.5f} N, {h['seconds']:.1f} s")
+    if fx:
+        print(f"fixed velocities: largest Tmin {fx['max_tmin_ref_N']:.5f} N, {len(fx['legs_above'])} legs above {res.tmax_n} N")
+    if res.converged:
+        print(f"free velocities:  largest Tmin {out['max_tmin_ref_N']:.5f} N at 1500 kg ({out['max_tmin_N']:.5f} N chained, leg "
+              f"{out['worst_leg']}), {len(out['legs_above'])} legs above {res.tmax_n} N"
+              f"{' ' + str(out['legs_above']) if out['legs_above'] else ''}, final mass {res.final_mass_kg:.1f} kg, {fr.seconds:.1f} s")
+    else:
+        print("free velocities: some leg did not converge")
+    if legs is None:
+        print("the legs together fly the tour with this thrust: " + ("feasible" if res.feasible else "not shown feasible"))
     return 0 if ok else 1
 
 

@@ -260,6 +260,12 @@ def tour_leg_tmin(tour, share=0.0, legs=None, m0=None, isp=None, tmax=None, max_
             raise InputError(f"legs: expected indices in 0..{len(params) - 1}, got {bad}")
         params = [params[i] for i in sorted(set(legs))]
     results = list(run(params)) if run is not None else [leg_task(p) for p in params]
+    return summarise_legs(tour.source, share, params, results, legs is None, time.perf_counter() - t0)
+
+
+def summarise_legs(source, share, params, results, complete, seconds) -> TourTmin:
+    """The ``TourTmin`` of ``leg_task`` results (in leg order) for their inputs ``params``: chained masses
+    and the verdict (a verdict of feasibility needs ``complete``, every leg of the tour solved)."""
     m0v = params[0]["m0_kg"] if params else C.GTOC4_M0_KG
     tmaxv = params[0]["tmax_n"] if params else C.GTOC4_TMAX_N
     chained = chain_masses(results, m0v)
@@ -270,7 +276,6 @@ def tour_leg_tmin(tour, share=0.0, legs=None, m0=None, isp=None, tmax=None, max_
     mx_shown = max((r["thrust_chained_n"] for r in chained), default=0.0) if shown else math.nan
     last = chained[-1] if chained else None
     mf = last["thrust_final_mass_kg"] * last["mass0_kg"] / last["m0_kg"] if shown and last else math.nan
-    complete = legs is None
     feasible = bool(shown and complete and mx_shown <= tmaxv and mf >= C.GTOC4_MDRY_KG)
-    return TourTmin(tour.source, float(share), tmaxv, tuple(chained), mx, mx_ref, mf, conv, feasible, time.perf_counter() - t0,
+    return TourTmin(source, float(share), tmaxv, tuple(chained), mx, mx_ref, mf, conv, feasible, seconds,
                     {"max_thrust_shown_N": mx_shown})
