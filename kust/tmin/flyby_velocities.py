@@ -50,9 +50,16 @@ SAMPLES_PER_REV = 96
 SLSQP_MAXITER = 300
 PASSES = 3
 """Surrogate solves after the first (each followed by an exact pass), by default."""
+MASS_ITER = 4
+"""Most minimax solves per pass while the mass ratios of the chained objective settle (to ``MASS_TOL``)."""
+MASS_TOL = 2e-3
 TIE_BREAK = 1e-2
 """Weight of the mean squared proxy added to the largest one: among velocities with (nearly) the same
 largest proxy, those lowering the other legs too (less propellant, margin) are preferred."""
+SMOOTH_N = 1e-4
+"""Smoothing of the proxy norms in the propellant objective (N)."""
+CAP_MARGIN = 0.03
+"""The propellant step caps each chained proxy this fraction below Tmax (the calibration is not exact)."""
 PROXY_FLOOR_N = 1e-6
 """Below this proxy (N) a leg is practically ballistic and its calibration weight is left as it was."""
 
@@ -129,64 +136,107 @@ class FreeFlybyResult:
         return out
 
 
-def _minimax(models, idx0, idxf, fixed0, fixedf, nx, weights, launch_slot, vinf0, x0, maxiter):
-    """min over x of max_i (weights_i |y_i(x)|)^2 (plus ``TIE_BREAK`` times the mean), y_i = A0 w0 + Af wf + c with w = (fixed or x[slot] + start).
+class _Surrogate:
+    """The proxies of the solved legs as affine maps of the free velocities x (3 entries a slot, offsets
+    from the starting velocities): proxy_i = |Gs[i] x + hs[i]| (N at m0), and the launch cap.
 
-    models[i]: ``LinearLeg``; idx0/idxf: the slot (3 entries of x) of each leg's start/end velocity or -1;
-    fixed0/fixedf: the start velocities (the fixed ones, or the starting point of a free one); launch_slot:
-    the slot of the launch v_inf (or -1), whose start is vinf0 and norm is capped. Returns (x, iterations,
-    message)."""
-    m = len(models)
-    rows = []
-    for i, lm in enumerate(models):
-        G = np.zeros((6, nx))
-        h = lm.A0 @ fixed0[i] + lm.Af @ fixedf[i] + lm.c
-        if idx0[i] >= 0:
-            G[:, 3 * idx0[i]:3 * idx0[i] + 3] += lm.A0
-        if idxf[i] >= 0:
-            G[:, 3 * idxf[i]:3 * idxf[i] + 3] += lm.Af
-        rows.append((weights[i] * G, weights[i] * h))
-    Gs = np.array([g for g, _ in rows])
-    hs = np.array([h for _, h in rows])
+    models[i]: ``LinearLeg``; idx0/idxf: the slot of each leg's start/end velocity or -1; fixed0/fixedf:
+    the starting velocities at its ends; launch_slot: the slot of the launch v_inf (or -1), whose start is
+    vinf0."""
 
-    def ys(x):
-        return np.einsum("ijk,k->ij", Gs, x) + hs
+    def __init__(self, models, idx0, idxf, fixed0, fixedf, nx, launch_slot, vinf0):
+        self.m, self.nx, self.launch_slot, self.vinf0 = len(models), nx, launch_slot, vinf0
+        self.Gs = np.zeros((self.m, 6, nx))
+        self.hs = np.zeros((self.m, 6))
+        for i, lm in enumerate(models):
+            self.hs[i] = lm.A0 @ fixed0[i] + lm.Af @ fixedf[i] + lm.c
+            if idx0[i] >= 0:
+                self.Gs[i, :, 3 * idx0[i]:3 * idx0[i] + 3] += lm.A0
+            if idxf[i] >= 0:
+                self.Gs[i, :, 3 * idxf[i]:3 * idxf[i] + 3] += lm.Af
 
-    cons = [{"type": "ineq", "fun": lambda z: z[-1] - np.sum(ys(z[:-1]) ** 2, axis=1),
-             "jac": lambda z: np.hstack([-2.0 * np.einsum("ij,ijk->ik", ys(z[:-1]), Gs), np.ones((m, 1))])}]
-    if launch_slot >= 0:
-        s = slice(3 * launch_slot, 3 * launch_slot + 3)
+    def ys(self, x):
+        return np.einsum("ijk,k->ij", self.Gs, x) + self.hs
 
-        def lfun(z):
-            return np.array([C.GTOC4_VINF_MAX_KMS**2 - float(np.sum((z[s] + vinf0) ** 2))])
+    def proxies(self, x):
+        return np.linalg.norm(self.ys(x), axis=1)
 
-        def ljac(z):
-            J = np.zeros((1, nx + 1))
-            J[0, s] = -2.0 * (z[s] + vinf0)
+    def _launch(self, nz):
+        if self.launch_slot < 0:
+            return []
+        s = slice(3 * self.launch_slot, 3 * self.launch_slot + 3)
+
+        def fun(z):
+            return np.array([1.0 - float(np.sum((z[s] + self.vinf0) ** 2)) / C.GTOC4_VINF_MAX_KMS**2])
+
+        def jac(z):
+            J = np.zeros((1, nz))
+            J[0, s] = -2.0 * (z[s] + self.vinf0) / C.GTOC4_VINF_MAX_KMS**2
             return J
 
-        cons.append({"type": "ineq", "fun": lfun, "jac": ljac})
-    y = ys(x0)
-    z0 = np.append(x0, float(np.max(np.sum(y * y, axis=1))) * 1.0001 + 1e-12)
-    eps = TIE_BREAK / m
+        return [{"type": "ineq", "fun": fun, "jac": jac}]
 
-    def obj(z):
-        return z[-1] + eps * float(np.sum(ys(z[:-1]) ** 2))
+    def _cap_launch(self, x):
+        """A hair outside the launch cap after the solve's tolerance: back onto it."""
+        if self.launch_slot >= 0:
+            s = slice(3 * self.launch_slot, 3 * self.launch_slot + 3)
+            vn = float(np.linalg.norm(x[s] + self.vinf0))
+            if vn > C.GTOC4_VINF_MAX_KMS:
+                x[s] = (x[s] + self.vinf0) * (C.GTOC4_VINF_MAX_KMS / vn) - self.vinf0
+        return x
 
-    def grad(z):
-        g = np.zeros(nx + 1)
-        g[:-1] = 2.0 * eps * np.einsum("ij,ijk->k", ys(z[:-1]), Gs)
-        g[-1] = 1.0
-        return g
+    def minimax(self, weights, x0, maxiter):
+        """min over x of max_i (weights_i proxy_i)^2, plus ``TIE_BREAK`` times the mean; epigraph form.
+        Returns (x, SLSQP iterations, message)."""
+        Gs, hs, nx, m = self.Gs * weights[:, None, None], self.hs * weights[:, None], self.nx, self.m
 
-    res = minimize(obj, z0, jac=grad, constraints=cons, method="SLSQP", options={"maxiter": maxiter, "ftol": 1e-12})
-    z = res.x if np.all(np.isfinite(res.x)) else z0
-    if launch_slot >= 0:  # a hair outside the cap after the solve's tolerance: back onto it
-        s = slice(3 * launch_slot, 3 * launch_slot + 3)
-        vn = float(np.linalg.norm(z[s] + vinf0))
-        if vn > C.GTOC4_VINF_MAX_KMS:
-            z[s] = (z[s] + vinf0) * (C.GTOC4_VINF_MAX_KMS / vn) - vinf0
-    return z[:-1], int(res.nit), str(res.message)
+        def ys(x):
+            return np.einsum("ijk,k->ij", Gs, x) + hs
+
+        cons = [{"type": "ineq", "fun": lambda z: z[-1] - np.sum(ys(z[:-1]) ** 2, axis=1),
+                 "jac": lambda z: np.hstack([-2.0 * np.einsum("ij,ijk->ik", ys(z[:-1]), Gs), np.ones((m, 1))])}]
+        cons += self._launch(nx + 1)
+        y = ys(x0)
+        z0 = np.append(x0, float(np.max(np.sum(y * y, axis=1))) * 1.0001 + 1e-12)
+        eps = TIE_BREAK / m
+
+        def obj(z):
+            return z[-1] + eps * float(np.sum(ys(z[:-1]) ** 2))
+
+        def grad(z):
+            g = np.zeros(nx + 1)
+            g[:-1] = 2.0 * eps * np.einsum("ij,ijk->k", ys(z[:-1]), Gs)
+            g[-1] = 1.0
+            return g
+
+        res = minimize(obj, z0, jac=grad, constraints=cons, method="SLSQP", options={"maxiter": maxiter, "ftol": 1e-12})
+        z = res.x if np.all(np.isfinite(res.x)) else z0
+        return self._cap_launch(z[:-1]), int(res.nit), str(res.message)
+
+    def propellant(self, weights, taus, ratios, cap_n, x0, maxiter):
+        """min over x of sum_i tau_i weights_i proxy_i (the propellant of flying every leg at constant
+        thrust, to first order) subject to weights_i ratios_i proxy_i <= cap_n (the chained thrust cap)
+        and the launch cap; the norms smoothed by ``SMOOTH_N``. Returns (x, SLSQP iterations, message)."""
+        Gs, hs = self.Gs * weights[:, None, None], self.hs * weights[:, None]
+        c = taus / float(np.sum(taus))
+        q = (ratios / cap_n) ** 2
+
+        def ys(x):
+            return np.einsum("ijk,k->ij", Gs, x) + hs
+
+        def obj(x):
+            return float(np.sum(c * np.sqrt(np.sum(ys(x) ** 2, axis=1) + SMOOTH_N**2)))
+
+        def grad(x):
+            y = ys(x)
+            return np.einsum("i,ij,ijk->k", c / np.sqrt(np.sum(y * y, axis=1) + SMOOTH_N**2), y, Gs)
+
+        cons = [{"type": "ineq", "fun": lambda x: 1.0 - q * np.sum(ys(x) ** 2, axis=1),
+                 "jac": lambda x: -2.0 * q[:, None] * np.einsum("ij,ijk->ik", ys(x), Gs)}]
+        cons += self._launch(self.nx)
+        res = minimize(obj, x0, jac=grad, constraints=cons, method="SLSQP", options={"maxiter": maxiter, "ftol": 1e-12})
+        x = res.x if np.all(np.isfinite(res.x)) else x0
+        return self._cap_launch(x), int(res.nit), str(res.message)
 
 
 def _least_squares_start(models, idx0, idxf, fixed0, fixedf, nx, weights):
@@ -203,16 +253,23 @@ def _least_squares_start(models, idx0, idxf, fixed0, fixedf, nx, weights):
     return np.linalg.lstsq(A, b, rcond=None)[0] if nx else np.zeros(0)
 
 
-def _score(t: TourTmin):
-    """Order of the exact passes: every leg shown flown first, then the smallest largest thrust (1500 kg)."""
-    thr = [lg["thrust_n"] for lg in t.legs]
+def _score(t: TourTmin, objective):
+    """Order of the exact passes: every leg shown flown first; then, for the chained objective, the
+    worse of (largest chained thrust / Tmax) and (dry mass / final mass), below 1 when feasible; for the
+    reference one the largest thrust at the reference mass."""
+    key = "thrust_chained_n" if objective == "chained" else "thrust_n"
+    thr = [lg[key] for lg in t.legs]
     if any(x is None for x in thr):
         return (1, sum(x is None for x in thr), math.inf)
+    if objective == "chained":
+        mf = t.final_mass_kg if t.final_mass_kg > 0 else 1e-9
+        return (0, 0, max(max(thr, default=0.0) / t.tmax_n, C.GTOC4_MDRY_KG / mf))
     return (0, 0, max(thr, default=0.0))
 
 
-def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, passes=PASSES, fixed=True, m0=None, isp=None, tmax=None,
-                              max_revs=2, all_arcs=False, table=None, run=None, maxiter=SLSQP_MAXITER) -> FreeFlybyResult:
+def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, passes=PASSES, fixed=True, objective="chained", m0=None,
+                              isp=None, tmax=None, max_revs=2, all_arcs=False, table=None, run=None,
+                              maxiter=SLSQP_MAXITER) -> FreeFlybyResult:
     """The leg test of ``tour`` with free flyby velocities (module docstring).
 
     share: the impulse split of the starting (fixed-velocity) test; legs: indices to solve (None: all).
@@ -220,8 +277,13 @@ def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, pass
     solved and ``free_launch``); the others keep the fixed test's, so the solved legs still join the rest
     of that trajectory. passes: surrogate solves after the first (calibrated by the exact pass before);
     fixed: also solve the legs at the fixed velocities (the comparison, and a candidate). run: as in
-    ``tour_legs.tour_leg_tmin``. maxiter bounds each SLSQP solve."""
+    ``tour_legs.tour_leg_tmin``. maxiter bounds each SLSQP solve. objective: "chained" (the default) minimises
+    the largest thrust at the mass each leg starts with (the verdict's figure; the masses of the proxies
+    found by at most ``MASS_ITER`` fixed-point solves, then those of the last exact pass), "reference" the
+    largest thrust at the initial mass."""
     t_start = time.perf_counter()
+    if objective not in ("chained", "reference"):
+        raise InputError(f"objective: expected 'chained' or 'reference', got {objective!r}")
     if not (isinstance(passes, int) and 0 <= passes <= 20):
         raise InputError(f"passes: expected an integer in [0, 20], got {passes!r}")
     table = table or B.gtoc4_with_earth()
@@ -281,24 +343,64 @@ def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, pass
         candidates.append((fixed_res, w_start))
         history.append({"pass": "fixed", "max_proxy_n": max((lm.proxy_n(a, b) for lm, a, b in zip(models, f0, ff)), default=0.0),
                         "max_tmin_ref_n": fixed_res.max_tmin_ref_n, "seconds": fixed_res.seconds})
+    taus = np.array([lm.tau_s for lm in models])
+    c_kms = float(params[0]["c_kms"])
+
+    def mass_ratios(est_n):
+        """m_i / m0 at the start of each solved leg, each flown at constant thrust est_n (N at m0) for its duration."""
+        burn = np.clip(1.0 - est_n * taus / (m0v * c_kms * 1000.0), C.GTOC4_MDRY_KG / m0v, 1.0)
+        return np.maximum(np.concatenate([[1.0], np.cumprod(burn)[:-1]]), C.GTOC4_MDRY_KG / m0v)
+
+    sur = _Surrogate(models, idx0, idxf, f0, ff, nx, slot.get(0, -1), vinf0)
+    cap = float(params[0]["tmax_n"]) * (1.0 - CAP_MARGIN)
+    chained = objective == "chained"
+
+    def settle(solve, x, ratios):
+        """Solve with the mass ratios, update them from the proxies found, at most MASS_ITER times."""
+        nit, msg = 0, ""
+        for _ in range(MASS_ITER if chained else 1):
+            x, it, msg = solve(x, ratios)
+            nit += it
+            if not chained:
+                break
+            new = mass_ratios(weights * sur.proxies(x))
+            done = float(np.max(np.abs(new - ratios))) < MASS_TOL
+            ratios = new
+            if done:
+                break
+        return x, ratios, nit, msg
+
     x = _least_squares_start(models, idx0, idxf, f0, ff, nx, weights)
+    ratios = np.ones(len(sel))
     for k in range(passes + 1):
         t0 = time.perf_counter()
-        x, nit, msg = _minimax(models, idx0, idxf, f0, ff, nx, weights, slot.get(0, -1), vinf0, x, maxiter)
+        x, ratios, nit, msg = settle(lambda x, r: sur.minimax(weights * r, x, maxiter), x, ratios)
+        stage = "minimax"
+        if chained and float(np.max(weights * sur.proxies(x) * ratios)) <= cap:
+            xp, rp, n2, m2 = settle(lambda x, r: sur.propellant(weights, taus, r, cap, x, maxiter), x, ratios)
+            nit += n2
+            if float(np.max(weights * sur.proxies(xp) * rp)) <= cap * (1.0 + MASS_TOL) and np.all(np.isfinite(xp)):
+                x, ratios, msg, stage = xp, rp, m2, "propellant"
+        proxies = sur.proxies(x)
         w = velocities(x)
-        proxies = np.array([lm.proxy_n(w[i], w[i + 1]) for lm, i in zip(models, sel)])
         t_sur = time.perf_counter() - t0
         cur = exact(w, weights.copy())
         candidates.append((cur, w))
-        history.append({"pass": k, "slsqp_iterations": nit, "slsqp_message": msg, "max_weighted_proxy_n": float(np.max(weights * proxies)),
+        history.append({"pass": k, "stage": stage, "slsqp_iterations": nit, "slsqp_message": msg,
+                        "max_weighted_proxy_n": float(np.max(weights * proxies)),
+                        "max_chained_proxy_n": float(np.max(weights * proxies * ratios)),
+                        "final_mass_proxy_kg": float(m0v * ratios[-1] * (1.0 - weights[-1] * proxies[-1] * taus[-1] / (m0v * c_kms * 1000.0))),
                         "max_tmin_ref_n": cur.max_tmin_ref_n, "max_thrust_shown_n": max((lg["thrust_n"] or math.inf for lg in cur.legs), default=0.0),
-                        "surrogate_seconds": t_sur, "seconds": cur.seconds})
+                        "max_thrust_chained_n": max((lg["thrust_chained_n"] or math.inf for lg in cur.legs), default=0.0),
+                        "final_mass_kg": cur.final_mass_kg, "surrogate_seconds": t_sur, "seconds": cur.seconds})
         if k == passes:
             break
         for j, lg in enumerate(cur.legs):
             if lg["thrust_n"] is not None and proxies[j] > PROXY_FLOOR_N:
                 weights[j] = lg["thrust_n"] / proxies[j]
-    best, w_best = min(candidates, key=lambda c: _score(c[0]))
+        if chained:
+            ratios = np.array([lg["mass0_kg"] / m0v for lg in cur.legs])
+    best, w_best = min(candidates, key=lambda c: _score(c[0], objective))
     return FreeFlybyResult(fixed_res, best, tuple(tuple(float(a) for a in v) for v in w_best),
                            tuple(float(a) for a in (w_best[0] - v_earth)), tuple(sorted(slot)), tuple(history),
                            time.perf_counter() - t_start)
