@@ -213,6 +213,32 @@ class _Surrogate:
         z = res.x if np.all(np.isfinite(res.x)) else z0
         return self._cap_launch(z[:-1]), int(res.nit), str(res.message)
 
+    def exceedance(self, weights, taus, ratios, cap_n, x0, maxiter):
+        """min over x of sum_i (max(0, weights_i ratios_i proxy_i - cap_n) / cap_n)^2 plus ``TIE_BREAK``
+        times the propellant term of ``propellant``: as many legs as can be under the cap, the others as
+        little above it as the coupling allows. Returns (x, SLSQP iterations, message)."""
+        Gs, hs = self.Gs * weights[:, None, None], self.hs * weights[:, None]
+        c = TIE_BREAK * taus / float(np.sum(taus))
+
+        def parts(x):
+            y = np.einsum("ijk,k->ij", Gs, x) + hs
+            nrm = np.sqrt(np.sum(y * y, axis=1) + SMOOTH_N**2)
+            return y, nrm, np.maximum(0.0, ratios * nrm - cap_n) / cap_n
+
+        def obj(x):
+            _, nrm, e = parts(x)
+            return float(np.sum(e * e) + np.sum(c * nrm) / cap_n)
+
+        def grad(x):
+            y, nrm, e = parts(x)
+            coef = (2.0 * e * ratios / cap_n + c / cap_n) / nrm
+            return np.einsum("i,ij,ijk->k", coef, y, Gs)
+
+        res = minimize(obj, x0, jac=grad, constraints=self._launch(self.nx), method="SLSQP",
+                       options={"maxiter": maxiter, "ftol": 1e-14})
+        x = res.x if np.all(np.isfinite(res.x)) else x0
+        return self._cap_launch(x), int(res.nit), str(res.message)
+
     def propellant(self, weights, taus, ratios, cap_n, x0, maxiter):
         """min over x of sum_i tau_i weights_i proxy_i (the propellant of flying every leg at constant
         thrust, to first order) subject to weights_i ratios_i proxy_i <= cap_n (the chained thrust cap)
@@ -269,7 +295,7 @@ def _score(t: TourTmin, objective):
 
 def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, passes=PASSES, fixed=True, objective="chained", m0=None,
                               isp=None, tmax=None, max_revs=2, all_arcs=False, table=None, run=None,
-                              maxiter=SLSQP_MAXITER) -> FreeFlybyResult:
+                              maxiter=SLSQP_MAXITER, fewest_above=True) -> FreeFlybyResult:
     """The leg test of ``tour`` with free flyby velocities (module docstring).
 
     share: the impulse split of the starting (fixed-velocity) test; legs: indices to solve (None: all).
@@ -280,7 +306,9 @@ def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, pass
     ``tour_legs.tour_leg_tmin``. maxiter bounds each SLSQP solve. objective: "chained" (the default) minimises
     the largest thrust at the mass each leg starts with (the verdict's figure; the masses of the proxies
     found by at most ``MASS_ITER`` fixed-point solves, then those of the last exact pass), "reference" the
-    largest thrust at the initial mass."""
+    largest thrust at the initial mass. fewest_above: when the best pass is not feasible, one more
+    surrogate solve (``_Surrogate.exceedance``) and exact pass that puts as many legs as it can under Tmax
+    (its legs in ``passes``, the pass itself kept if it scores better)."""
     t_start = time.perf_counter()
     if objective not in ("chained", "reference"):
         raise InputError(f"objective: expected 'chained' or 'reference', got {objective!r}")
@@ -401,6 +429,20 @@ def optimise_flyby_velocities(tour, share=0.0, legs=None, free_launch=True, pass
         if chained:
             ratios = np.array([lg["mass0_kg"] / m0v for lg in cur.legs])
     best, w_best = min(candidates, key=lambda c: _score(c[0], objective))
+    fewest = None
+    if chained and fewest_above and not best.feasible and passes > 0:
+        t0 = time.perf_counter()
+        xe, ratios, nit, msg = settle(lambda x, r: sur.exceedance(weights, taus, r, cap, x, maxiter), x, ratios)
+        we = velocities(xe)
+        t_sur = time.perf_counter() - t0
+        fewest = exact(we, weights.copy())
+        history.append({"pass": "fewest_above", "stage": "exceedance", "slsqp_iterations": nit, "slsqp_message": msg,
+                        "max_chained_proxy_n": float(np.max(weights * sur.proxies(xe) * ratios)),
+                        "max_thrust_chained_n": max((lg["thrust_chained_n"] or math.inf for lg in fewest.legs), default=0.0),
+                        "legs_above": [lg["index"] for lg in fewest.legs if lg["thrust_chained_n"] is None or lg["thrust_chained_n"] > fewest.tmax_n],
+                        "final_mass_kg": fewest.final_mass_kg, "surrogate_seconds": t_sur, "seconds": fewest.seconds})
+        if _score(fewest, objective) < _score(best, objective):
+            best, w_best = fewest, we
     return FreeFlybyResult(fixed_res, best, tuple(tuple(float(a) for a in v) for v in w_best),
                            tuple(float(a) for a in (w_best[0] - v_earth)), tuple(sorted(slot)), tuple(history),
                            time.perf_counter() - t_start)
