@@ -24,6 +24,7 @@ Modules:
 - ``leg``         unperturbed heliocentric leg between fixed states and epochs (`kust tmin leg`)
 - ``flyby_leg``   a tour leg with given end velocities, reached from its Lambert arc (OM continuation in u)
 - ``tour_legs``   every leg of a tour with the velocities it implies, ``leg_task`` (`kust tmin tour`)
+- ``flyby_velocities``  the same with the flyby velocities (and launch v_inf) chosen (`kust tmin tour --free-flyby`)
 - ``analytic``    the quasi-circular spiral check
 - ``cli``         `kust tmin eml1|lunar|leg|tour|halo`
 """

@@ -28,6 +28,12 @@ k_i = T_min,i / P_i at the velocities just solved (for a flat-space leg cancelli
 T_min / P = 1 / (2 (sqrt 2 - 1)) = 1.21), and the minimax is solved again, at most ``passes`` times. Every
 exact pass is a valid test of its own; the best one (all legs shown, then the smallest largest thrust)
 is kept, and the fixed-velocity test itself is a candidate, so the result is never worse than it.
+
+The default objective is the verdict's: the thrust at the mass each leg starts with (chained), the masses
+those of the proxies (fixed-point solves). When a pass's minimax is below ``CAP_MARGIN`` under Tmax the
+velocities are then chosen for the least propellant (sum of tau_i k_i P_i) with every chained proxy under
+that cap, since the final mass must stay above the dry mass too; when no pass is feasible a last solve
+minimises the squared excess over the cap (``_Surrogate.exceedance``), as many legs under it as can be.
 """
 
 from __future__ import annotations
