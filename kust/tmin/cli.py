@@ -277,8 +277,9 @@ def _tour_free(args, tour, legs) -> int:
         if h["pass"] == "fixed":
             print(f"  fixed velocities: largest Tmin {h['max_tmin_ref_n']:.5f} N, {h['seconds']:.1f} s")
         else:
-            print(f"  pass {h['pass']}: SLSQP {h['slsqp_iterations']} iterations, largest weighted proxy {h['max_weighted_proxy_n']:.5f} N, "
-                  f"largest thrust shown {h['max_thrust_shown_n']:.5f} N, {h['seconds']:.1f} s")
+            print(f"  pass {h['pass']} ({h['stage']}): SLSQP {h['slsqp_iterations']} iterations, largest chained proxy "
+                  f"{h['max_chained_proxy_n']:.5f} N, largest chained thrust {h['max_thrust_chained_n']:.5f} N, "
+                  f"final mass {h['final_mass_kg']:.1f} kg, {h['seconds']:.1f} s")
     if fx:
         print(f"fixed velocities: largest Tmin {fx['max_tmin_ref_N']:.5f} N, {len(fx['legs_above'])} legs above {res.tmax_n} N")
     if res.converged:
