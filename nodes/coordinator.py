@@ -87,6 +87,8 @@ class Coordinator:
         self._check_header = M.Header(run_id=node.cfg.run_id, seq=0, sender=node.cfg.node_id, send_time_ns=0)
         self.assigned_msg: dict[str, str] = {}  # task id -> id of the Task message of the current attempt
         self.workers: set[str] = set()
+        self.worker_roles: dict[str, str] = {}  # node id -> role, from its liveliness token
+        self._role_seen_at = None  # last time a live worker of the open stage's role was known
         self.recorders: set[str] = set()
         self.phase = "waiting_recorder" if self.require_recorder else "starting"
         self.n_failure_msgs = 0
@@ -253,6 +255,7 @@ class Coordinator:
         if alive:
             group.add(node_id)
             if group is self.workers:
+                self.worker_roles[node_id] = role
                 self.queue.worker_alive(node_id, time.monotonic())
             elif self.t_recorder_lost is not None:
                 self.log.info("recorder %s is back after %.1f s: handing out work again", node_id, time.monotonic() - self.t_recorder_lost)
@@ -266,6 +269,21 @@ class Coordinator:
             outs = self.queue.worker_lost(node_id)
             self.log.info("%s %s is gone%s", role, node_id,
                           f"; re-queued {[o.task_id for o in outs]}" if outs else "")
+
+    def stalled(self, now: float) -> bool:
+        """Tasks remain and no live worker of the role the open stage needs (and not barred) was known for
+        ``stall_s``: a live expander does not keep a shooting stage alive."""
+        if self.plan is None:
+            return self.queue.stalled(now, self.stall_s)
+        if self.queue.finished:
+            self._role_seen_at = now
+            return False
+        if any(self.worker_roles.get(w) == self.role and not self.queue.barred(w) for w in self.workers):
+            self._role_seen_at = now
+            return False
+        if self._role_seen_at is None:
+            self._role_seen_at = now
+        return now - self._role_seen_at > self.stall_s
 
     def expire(self) -> None:
         for o in self.queue.expire(time.monotonic()):
@@ -357,8 +375,8 @@ def run(cfg: NodeConfig, stop: threading.Event) -> int:
                 co.expire()
                 if co.queue.finished:
                     co.finish()
-                elif co.queue.stalled(now, co.stall_s):
-                    why = (f"stalled: {co.queue.n_pending + co.queue.n_assigned} task(s) left and no live worker that may get work "
+                elif co.stalled(now):
+                    why = (f"stalled: {co.queue.n_pending + co.queue.n_assigned} task(s) left and no live {co.role} that may get work "
                            f"for {co.stall_s:g} s (barred after losing tasks: {sorted(w for w in co.queue.strikes if co.queue.barred(w)) or 'none'})")
                     co.log.error("%s", why)
                     co._finished("failed", {"error": why, **co.queue.summary()}, {})

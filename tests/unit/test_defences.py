@@ -135,3 +135,27 @@ def test_endpoints_are_parsed(ep, ok):
     else:
         with pytest.raises(ValueError, match="--connect: expected"):
             check_endpoint("--connect", ep)
+
+
+def test_a_stage_stalls_when_no_worker_of_its_role_is_live_whatever_other_roles_are():
+    """A live expander does not keep a shooting stage alive: the coordinator's stall check is per role."""
+    import logging
+    from types import SimpleNamespace
+
+    from kust.tour.cli import example_tours
+    from kust.tour.model import read_tour
+    from nodes.coordinator import Coordinator
+
+    tour = read_tour(example_tours()["lowthrust"]).to_dict()
+    node = SimpleNamespace(cfg=SimpleNamespace(options={"shoot": {"tours": [tour]}, "stall_s": 5.0}, run_id="r1", node_id="coordinator"),
+                           log=logging.getLogger("test"))
+    co = Coordinator(node)
+    assert co.role == "shooter"
+    co.workers = {"expander-1"}
+    co.worker_roles = {"expander-1": "expander"}
+    assert not co.stalled(0.0) and not co.stalled(4.0) and co.stalled(5.5)
+    co.workers.add("shooter-1")
+    co.worker_roles["shooter-1"] = "shooter"
+    assert not co.stalled(100.0) and not co.stalled(104.0)
+    co.workers.discard("shooter-1")
+    assert not co.stalled(108.5) and co.stalled(109.5)
