@@ -485,7 +485,8 @@ def _leg_result(sh, z, status, message, hist, n_int):
                        dL=sh.prob.leg.Lf - sh.prob.leg.L0, t0_s=float(z[6] * sc.tu), tf_s=float(yf[D.I_T] * sc.tu),
                        final_mass_kg=float(yf[D.I_M] * sh.prob.leg.m0_kg), z=tuple(float(v) for v in z), residual=tuple(float(v) for v in F),
                        n_integrations=int(n_int + sh.n_integrations), n_integration_steps=int(sh.n_steps), n_path_steps=0,
-                       n_newton=sum(1 for h in hist if h.iteration > 0), history=tuple(hist))
+                       n_newton=sum(1 for h in hist if h.iteration > 0), history=tuple(hist),
+                       leg=sh.prob.leg, z_leg=tuple(float(v) for v in z), sp=1.0)
 
 
 def solve_halo_transfer(prob: HaloTransferProblem, log=None) -> HaloTransferResult:

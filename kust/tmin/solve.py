@@ -14,7 +14,7 @@ Newton and continuation are those of ``kust.shooting`` on a ``problem.Shooter``;
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -142,6 +142,11 @@ class LegResult:
     t0_s, tf_s: epochs of departure and arrival (s from the leg's reference); final_mass_kg: at arrival
     (for reversed legs, ``LegSpec.mass_at_end``, that is the start of the integration; dL < 0 there).
     z: unknowns in scaled units (see module doc); history: every continuation / Newton step.
+    leg, z_leg, sp: the leg as it was finally solved (the range, epochs and start that the continuation,
+    release and fixed-thrust stages arrived at), its Tmin unknowns (z with the thrust, scaled, in the T slot
+    where the solve had the range there) and the perturbation scale: the plain Tmin problem of ``leg``
+    (``Problem(leg)``, ``Shooter(..., param="sp")``) integrated from ``z_leg`` at ``sp`` is the solution
+    (``kust.tmin.path.sample_leg``). None / () where the result was built without them.
     """
 
     status: int
@@ -159,6 +164,9 @@ class LegResult:
     n_path_steps: int
     n_newton: int
     history: tuple = field(repr=False, default=())
+    leg: LegSpec | None = field(repr=False, compare=False, default=None)
+    z_leg: tuple = field(repr=False, compare=False, default=())
+    sp: float = field(repr=False, compare=False, default=1.0)
 
     @property
     def success(self) -> bool:
@@ -183,14 +191,35 @@ def _leg_result(shooter: Shooter, z, status, message, hist, n_path, sp=1.0):
     y0, yf = Y0[0].real, Yf[0].real
     dL = float((Lf - L0)[0].real)
     T = y0[D.I_THR] * sc.fu_n if prob.mode == D.MODE_TMIN else float("nan")
+    solved, z_leg, scale = solved_leg(shooter, z, sp, L0[0].real, Lf[0].real, y0)
     return LegResult(
         status=status, message=message, thrust_n=float(T), revs=dL / (2 * math.pi), dL=dL,
         t0_s=float(min(y0[D.I_T], yf[D.I_T]) * sc.tu), tf_s=float(max(y0[D.I_T], yf[D.I_T]) * sc.tu),
         final_mass_kg=float((y0 if prob.leg.mass_at_end else yf)[D.I_M] * prob.leg.m0_kg) if prob.mode == D.MODE_TMIN else float("nan"),
         z=tuple(float(v) for v in z), residual=tuple(float(v) for v in F[0].real),
         n_integrations=shooter.n_integrations, n_integration_steps=shooter.n_steps, n_path_steps=n_path,
-        n_newton=_count_newton(hist), history=tuple(hist),
+        n_newton=_count_newton(hist), history=tuple(hist), leg=solved, z_leg=z_leg, sp=scale,
     )
+
+
+def solved_leg(shooter: Shooter, z, sp, L0, Lf, y0):
+    """(LegSpec, Tmin unknowns, perturbation scale) of the plain Tmin problem equal to ``shooter``'s at
+    (z, sp): its continuation parameter put into the leg (the range about the anchor, the given thrust in the
+    T slot, the arrival epoch, the start orbit), the longitudes L0, Lf and the initial state y0 (real,
+    scaled) being those ``shooter`` integrates from."""
+    prob, sc = shooter.prob, shooter.sc
+    leg = replace(prob.leg, L0=float(L0), Lf=float(Lf))
+    zl = [float(v) for v in np.real(z)]
+    scale = float(np.real(sp))
+    if shooter.param != "sp":
+        scale = float(shooter.sp_fixed)
+    if shooter.param == "tf":
+        leg = replace(leg, tf_s=float(np.real(sp)) * sc.tu)
+    elif shooter.param == "start":
+        leg = replace(leg, x0=(float(y0[0]) * sc.du, *(float(v) for v in y0[1:5])), du_km=sc.du)
+    if prob.mode == D.MODE_TMIN and (prob.fixed_thrust_n > 0 or shooter.param == "thrust"):
+        zl[7] = float(y0[D.I_THR])
+    return leg, tuple(zl), scale
 
 
 OM_GUESS_TOL = 1e-6
