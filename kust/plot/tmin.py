@@ -23,10 +23,18 @@ R_MOON_KM = 1737.4
 LEG_CMAPS = ("viridis", "plasma", "cividis")
 
 
-def _extent(arrays, dims):
-    """(lo, hi) per dimension of every (n, 3) array given."""
-    pts = np.vstack([np.atleast_2d(np.asarray(a, dtype=float))[:, dims] for a in arrays if a is not None and np.size(a)])
-    return pts.min(axis=0), pts.max(axis=0)
+AXES_OF = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+def plane_limits(arrays, planes=("xy", "xz"), scale_km=1000.0, pad_frac=0.05):
+    """Axis limits (x0, x1, y0, y1) per plane of ``planes`` holding every point of ``arrays`` ((n, 3) or (3,) km),
+    in units of ``scale_km``, padded by ``pad_frac`` of the largest extent in any plane (the same padding in
+    all, so the panels share one scale)."""
+    pts = np.vstack([np.atleast_2d(np.asarray(a, dtype=float)) for a in arrays if a is not None and np.size(a)]) / scale_km
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    span = max(max(hi[i] - lo[i], hi[j] - lo[j]) for i, j in (AXES_OF[p] for p in planes))
+    pad = pad_frac * (span if span > 0 else 1.0)
+    return [(lo[i] - pad, hi[i] + pad, lo[j] - pad, hi[j] + pad) for i, j in (AXES_OF[p] for p in planes)]
 
 
 def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, title="", frame="", scale_km=1000.0,
@@ -45,22 +53,19 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
 
     if not legs and not refs:
         raise ValueError("plot_tmin_plane: nothing to draw (no legs, no reference curves)")
-    axes_of = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
     names = "xyz"
     allr = [lg["r"] for lg in legs] + [rf["r"] for rf in refs] + [p["r"] for p in points] + [b["r"] for b in bodies]
-    lo3, hi3 = _extent(allr, [0, 1, 2])
-    lo3, hi3 = lo3 / scale_km, hi3 / scale_km
-    spans = [max(hi3[a] - lo3[a], hi3[b] - lo3[b]) for a, b in (axes_of[p] for p in planes)]
-    heights = [max(hi3[axes_of[p][1]] - lo3[axes_of[p][1]], 0.25 * spans[k]) for k, p in enumerate(planes)]
+    lims = plane_limits(allr, planes, scale_km)
+    widths = [x1 - x0 for x0, x1, _, _ in lims]
+    heights = [max(y1 - y0, 0.25 * (x1 - x0)) for x0, x1, y0, y1 in lims]
     fig, ax = _figure(9.5, 10.5 if len(planes) > 1 else 8.5, rows=len(planes))
-    fig.get_layout_engine().set(h_pad=0.08)
     gs = ax[0, 0].get_gridspec()
-    gs.set_height_ratios([h / max(heights) + 0.15 for h in heights])
-    span_all = max(spans) if max(spans) > 0 else 1.0
+    gs.set_height_ratios([h / w for h, w in zip(heights, widths)])
+    span_all = max(max(widths), max(heights))
     cbar_done = False
     for k, plane in enumerate(planes):
         a = ax[k, 0]
-        i, j = axes_of[plane]
+        i, j = AXES_OF[plane]
         for rf in refs:
             r = np.asarray(rf["r"], dtype=float) / scale_km
             a.plot(r[:, i], r[:, j], color=rf.get("color", "0.45"), ls=rf.get("ls", "--"), lw=rf.get("lw", 1.0), label=rf["label"])
@@ -93,9 +98,12 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
             c = np.asarray(p["r"], dtype=float) / scale_km
             a.plot([c[i]], [c[j]], marker=p.get("marker", "o"), color=p.get("color", "k"), ms=p.get("ms", 8), ls="none", zorder=6,
                    mec="k", label=p["label"])
-        pad = 0.05 * span_all
-        a.set_xlim(lo3[i] - pad, hi3[i] + pad)
-        a.set_ylim(lo3[j] - pad, hi3[j] + pad)
+        x0, x1, y0, y1 = lims[k]
+        if y1 - y0 < heights[k]:  # a flat projection: centred in a panel at least a quarter as high as wide
+            yc = 0.5 * (y0 + y1)
+            y0, y1 = yc - 0.5 * heights[k], yc + 0.5 * heights[k]
+        a.set_xlim(x0, x1)
+        a.set_ylim(y0, y1)
         a.set_aspect("equal", adjustable="box")
         a.grid(alpha=0.3)
         a.set_xlabel(f"{names[i]}, {unit}" + (f" ({frame})" if frame else ""))

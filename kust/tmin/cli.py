@@ -26,6 +26,8 @@ def register(parser):
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
     p.add_argument("--legs", default="both", choices=("both", "geocentric"),
                    help="both legs (default) or only the geocentric one (its own JSON keys)")
+    p.add_argument("--plot", metavar="DIR", help="write PNG figures of the solved legs to DIR (lunar_geocentric.png, "
+                   "lunar_selenocentric.png, lunar_thrust.png), one path per line (with --json: the \"plots\" key)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_lunar)
 
@@ -74,8 +76,50 @@ def register(parser):
     p.add_argument("--search", action="store_true", help="rank 64 phases x 2 sides by the Edelbaum proxy and solve the best --candidates")
     p.add_argument("--candidates", type=int, default=2, help="with --search: entry states solved, the lowest T_min kept (default 2)")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
+    p.add_argument("--plot", metavar="DIR", help="write PNG figures of the solved transfer to DIR (halo_NAME_geocentric.png, "
+                   "halo_NAME_synodic.png, halo_NAME_thrust.png), one path per line (with --json: the \"plots\" key)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_halo)
+
+
+def _plot_dir(arg):
+    """The --plot directory, checked (and created) before the solve so that a bad path fails in a second, not after minutes."""
+    if arg is None:
+        return None
+    from pathlib import Path
+
+    d = Path(arg)
+    if d.exists() and not d.is_dir():
+        raise InputError(f"--plot: expected a directory, got the file {arg!r}")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--plot: cannot create the directory {arg!r}: {e.strerror or e}") from None
+    import os
+
+    if not os.access(d, os.W_OK):
+        raise InputError(f"--plot: the directory {arg!r} is not writable")
+    return d
+
+
+def _write_plots(draw, result, d, out=None):
+    """Draw the figures of a solved result into d; the paths go to stdout (one a line) or into ``out["plots"]``.
+    Returns the paths ([] when nothing converged: a note on stderr)."""
+    import sys
+
+    if d is None:
+        return []
+    try:
+        paths = [str(p) for p in draw(result, d)]
+    except ValueError as e:
+        print(f"--plot: no figures: {e}", file=sys.stderr)
+        paths = []
+    if out is not None:
+        out["plots"] = paths
+    else:
+        for p in paths:
+            print(p)
+    return paths
 
 
 def _eml1(args) -> int:
@@ -101,20 +145,27 @@ def _lunar(args) -> int:
     if not (math.isfinite(args.thrust) and args.thrust > 0):
         raise InputError(f"thrust: expected a positive number of newtons, got {args.thrust}")
     prob = LunarProblem(thrust_n=args.thrust, target=args.target, time_scale=args.time_scale)
+    plot_dir = _plot_dir(args.plot)
+    from ..plot.tmin import plot_lunar
+
     if args.legs == "geocentric":
-        from .lunar import solve_geocentric
+        from .lunar import LunarResult, solve_geocentric
 
         out, leg = solve_geocentric(prob)
         if args.history:
             with open(args.history, "w") as fh:
                 json.dump({"summary": out, "steps": [h.as_dict() for h in leg.history]}, fh)
+        nan = float("nan")
+        geo_only = LunarResult(0 if out["converged"] else 2, out["message"], prob, leg if out["converged"] else None, None, nan, nan)
         if args.json:
+            _write_plots(plot_lunar, geo_only, plot_dir, out)
             print(json.dumps(out))
         else:
             print(f"T* = {args.thrust} N, geocentric leg (initial orbit -> EML1): {'converged' if out['converged'] else 'NOT converged'} ({out['message']})")
             if out["converged"]:
                 print(f"  range {out['revs_geocentric']:.5f} rev, {out['duration_days']:.3f} d, {out['mass_at_eml1_kg']:.3f} kg at EML1, "
                       f"departs {out['departure_days_before_eml1']:.3f} d before EML1 at nu = {out['nu0_deg']:.3f} deg")
+            _write_plots(plot_lunar, geo_only, plot_dir)
         return 0 if out["converged"] else 1
     res = solve_lunar(prob)
     if args.history:
@@ -122,6 +173,7 @@ def _lunar(args) -> int:
             json.dump(res.history_dict(), fh)
     out = res.summary()
     if args.json:
+        _write_plots(plot_lunar, res, plot_dir, out)
         print(json.dumps(out))
     else:
         def f(x, fmt):
@@ -141,6 +193,7 @@ def _lunar(args) -> int:
                   "slowly with later arrival there, and the free-arrival condition p_t = 0 has no root before it")
         elif out["arrival_condition"] == "free":
             print("  selenocentric arrival epoch: free, p_t(K_f) = 0")
+        _write_plots(plot_lunar, res, plot_dir)
     return 0 if out["converged"] else 1
 
 
@@ -244,13 +297,17 @@ def _halo(args) -> int:
     if args.phase is not None and not (math.isfinite(args.phase) and 0.0 <= args.phase < 1.0):
         raise InputError(f"--phase: expected a fraction of the period in [0, 1), got {args.phase}")
     side = args.side if args.side is not None else (1 if args.phase is not None else None)
+    plot_dir = _plot_dir(args.plot)
     res = solve_halo_transfer(HaloTransferProblem(orbit=args.orbit, n_candidates=args.candidates, model=args.model, phase=args.phase,
                                                   side=side, search=args.search))
     if args.history:
         with open(args.history, "w") as fh:
             json.dump(res.history_dict(), fh)
     out = res.summary()
+    from ..plot.tmin import plot_halo
+
     if args.json:
+        _write_plots(plot_halo, res, plot_dir, out)
         print(json.dumps(out))
         return 0 if out["converged"] else 1
     print(f"{args.orbit}: period {out['period_days']:.4f} d, Jacobi {out['jacobi_kms2']:.7f} km^2/s^2, "
@@ -264,4 +321,5 @@ def _halo(args) -> int:
         print(f"  entry          phase {out['entry_phase']:.4f} side {out['entry_side']:+d} ({out['entry_kind']} direction, "
               f"{out['manifold_model']} coast), "
               f"initial node {out['raan0_deg']:.3f} deg")
+    _write_plots(plot_halo, res, plot_dir)
     return 0 if out["converged"] else 1
