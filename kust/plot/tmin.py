@@ -12,6 +12,7 @@ matplotlib is imported inside the functions only (the Agg canvas of ``figures._f
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,10 @@ from .figures import _figure, _save, _sparse
 R_EARTH_KM = 6378.137
 R_MOON_KM = 1737.4
 LEG_CMAPS = ("viridis", "plasma", "cividis")
+TAIL_REVS = 2.0
+"""Revolutions of the end of the thrust arc drawn in the rotating frame (the whole spiral there is a rosette about the Earth)."""
+ARRIVAL_DAYS = 12.0
+"""Days of the coast before the arrival drawn in the close-up of the halo orbit."""
 
 
 AXES_OF = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
@@ -38,7 +43,7 @@ def plane_limits(arrays, planes=("xy", "xz"), scale_km=1000.0, pad_frac=0.05):
 
 
 def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, title="", frame="", scale_km=1000.0,
-                    unit="10^3 km", planes=("xy", "xz"), arrow_frac=0.045) -> Path:
+                    unit="10^3 km", planes=("xy", "xz"), arrow_frac=0.045, limits_of=None, side_by_side=False) -> Path:
     """Legs and reference curves projected on the planes of ``planes`` ("xy", "xz", "yz"), one panel each, equal
     aspect, in ``unit`` (positions divided by ``scale_km``).
 
@@ -47,7 +52,8 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
     ``arrow_frac`` of the panel: the projection of the direction, so a short arrow points out of the plane);
     refs: dicts with "label", "r" (n, 3) km, optional "color", "ls"; points: "label", "r" (3,) km, optional
     "marker", "color"; bodies: "label", "r" (3,) km, "radius_km", "color" (a disc of the body's radius, at
-    least a few points wide)."""
+    least a few points wide); limits_of: the (n, 3) km arrays the axis limits are fitted to (default: everything
+    drawn; what lies outside is clipped, for a close-up); side_by_side: the panels in one row instead of one column."""
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle
 
@@ -55,12 +61,16 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
         raise ValueError("plot_tmin_plane: nothing to draw (no legs, no reference curves)")
     names = "xyz"
     allr = [lg["r"] for lg in legs] + [rf["r"] for rf in refs] + [p["r"] for p in points] + [b["r"] for b in bodies]
-    lims = plane_limits(allr, planes, scale_km)
+    lims = plane_limits(allr if limits_of is None else limits_of, planes, scale_km)
     widths = [x1 - x0 for x0, x1, _, _ in lims]
     heights = [max(y1 - y0, 0.25 * (x1 - x0)) for x0, x1, y0, y1 in lims]
-    fig, ax = _figure(9.5, 10.5 if len(planes) > 1 else 8.5, rows=len(planes))
-    gs = ax[0, 0].get_gridspec()
-    gs.set_height_ratios([h / w for h, w in zip(heights, widths)])
+    if side_by_side:
+        fig, ax = _figure(5.0 * len(planes) + 1.5, 7.0, cols=len(planes))
+        ax[0, 0].get_gridspec().set_width_ratios([w / h for h, w in zip(heights, widths)])
+        ax = ax.T
+    else:
+        fig, ax = _figure(9.5, 10.5 if len(planes) > 1 else 8.5, rows=len(planes))
+        ax[0, 0].get_gridspec().set_height_ratios([h / w for h, w in zip(heights, widths)])
     span_all = max(max(widths), max(heights))
     cbar_done = False
     for k, plane in enumerate(planes):
@@ -68,7 +78,8 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
         i, j = AXES_OF[plane]
         for rf in refs:
             r = np.asarray(rf["r"], dtype=float) / scale_km
-            a.plot(r[:, i], r[:, j], color=rf.get("color", "0.45"), ls=rf.get("ls", "--"), lw=rf.get("lw", 1.0), label=rf["label"])
+            a.plot(r[:, i], r[:, j], color=rf.get("color", "0.45"), ls=rf.get("ls", "--"), lw=rf.get("lw", 1.0), marker=rf.get("marker"),
+                   label=rf["label"])
         for n, lg in enumerate(legs):
             r = np.asarray(lg["r"], dtype=float) / scale_km
             days = lg.get("days")
@@ -86,7 +97,7 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
                 a.plot(r[:, i], r[:, j], color=lg.get("color", "tab:blue"), lw=lg.get("lw", 0.8), label=lg["label"])
             u = lg.get("u")
             if u is not None and arrows > 0:
-                sel = _sparse(len(r), arrows)
+                sel = _arrow_points(len(r), arrows, days)
                 uu = np.asarray(u, dtype=float)[sel] * (arrow_frac * span_all)
                 a.quiver(r[sel, i], r[sel, j], uu[:, i], uu[:, j], color=lg.get("arrow_color", "tab:red"), angles="xy", scale_units="xy",
                          scale=1.0, width=0.0025, headwidth=4, zorder=4, label="thrust direction" if (n == 0) else None)
@@ -106,12 +117,12 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
         a.set_ylim(y0, y1)
         a.set_aspect("equal", adjustable="box")
         a.grid(alpha=0.3)
-        a.set_xlabel(f"{names[i]}, {unit}" + (f" ({frame})" if frame else ""))
+        a.set_xlabel(f"{names[i]}, {unit}")
         a.set_ylabel(f"{names[j]}, {unit}")
         a.set_title(f"{names[i]}-{names[j]} plane", fontsize=10)
-        if k == 0:
-            a.legend(loc="upper left", fontsize=8, framealpha=0.85, bbox_to_anchor=(1.0, 1.0) if len(legs) + len(refs) + len(points) > 7 else None)
-    fig.suptitle(title)
+    handles, labels = ax[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8, framealpha=0.9)
+    fig.suptitle(title + (f"\n{frame}" if frame else ""))
     return _save(fig, path)
 
 
@@ -128,27 +139,34 @@ def plot_tmin_history(series, path, *, title="", time_label="days") -> Path:
     fig, ax = _figure(10.0, 2.4 * rows + 1.0, rows=rows, sharex=True)
     a_t, a_m = ax[0, 0], ax[1, 0]
     colors = ("tab:red", "tab:blue", "tab:green", "tab:purple")
-    tmax = 0.0
+    tmax = amax = 0.0
+    a_acc = a_t.twinx()
     for n, s in enumerate(series):
         c = s.get("color", colors[n % len(colors)])
         d = np.asarray(s["days"], dtype=float)
         T = np.asarray(s["thrust_n"], dtype=float)
         tmax = max(tmax, float(np.nanmax(T)))
         a_t.plot(d, T, color=c, lw=1.4, label=f"{s['label']}: |T| = {np.nanmean(T):.5g} N")
+        acc = T / np.asarray(s["mass_kg"], dtype=float) * 1000.0
+        a_acc.plot(d, acc, color=c, lw=0.9, ls="--", label=f"{s['label']}: T/m")
+        amax = max(amax, float(np.nanmax(acc)))
         a_m.plot(d, s["mass_kg"], color=c, lw=1.4, label=f"{s['label']}: {s['mass_kg'][0]:.2f} -> {s['mass_kg'][-1]:.2f} kg")
         row = 2
         if ang:
             aa = ax[row, 0]
             if "alpha_deg" in s:
-                aa.plot(d, s["alpha_deg"], color=c, lw=0.5, label=f"{s['label']}: in-plane angle from the transversal (+ radial)")
-                aa.plot(d, s["beta_deg"], color=c, lw=0.5, ls=":", label=f"{s['label']}: out-of-plane angle (+ along the angular momentum)")
+                aa.plot(d, _break_wraps(s["alpha_deg"]), color=c, lw=0.6, label=f"{s['label']}: in-plane angle from the transversal (+ radial)")
+                aa.plot(d, s["beta_deg"], color=c, lw=1.0, ls="--", alpha=0.8,
+                        label=f"{s['label']}: out-of-plane angle (+ along the angular momentum)")
             row += 1
         if dist and "r_km" in s:
             ad = ax[row, 0]
             ad.plot(d, np.linalg.norm(np.asarray(s["r_km"], dtype=float), axis=1) / 1000.0, color=c, lw=0.6,
                     label=f"{s['label']}: from the {s.get('center', 'central body')}")
-    a_t.set_ylim(0.0, 1.25 * tmax if tmax > 0 else 1.0)
-    a_t.set_ylabel("thrust magnitude, N")
+    a_t.set_ylim(0.0, 1.35 * tmax if tmax > 0 else 1.0)
+    a_t.set_ylabel("thrust magnitude, N (solid)")
+    a_acc.set_ylim(0.0, 1.35 * amax if amax > 0 else 1.0)
+    a_acc.set_ylabel("thrust acceleration T/m, mm/s^2 (dashed)")
     a_m.set_ylabel("mass, kg")
     row = 2
     if ang:
@@ -161,9 +179,29 @@ def plot_tmin_history(series, path, *, title="", time_label="days") -> Path:
     ax[-1, 0].set_xlabel(time_label)
     for a in ax[:, 0]:
         a.grid(alpha=0.3)
+    h1, l1 = a_t.get_legend_handles_labels()
+    h2, l2 = a_acc.get_legend_handles_labels()
+    a_t.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=7, framealpha=0.85, ncol=2)
+    for a in ax[1:, 0]:
         a.legend(loc="best", fontsize=7, framealpha=0.85)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def _arrow_points(n, most, days=None):
+    """Indices of about ``most`` of n samples for the thrust arrows: evenly spread in time where the times are
+    given (a spiral's tight inner revolutions, quick to fly, get few), else in the sample index."""
+    if days is None or n <= most:
+        return _sparse(n, most)
+    d = np.asarray(days, dtype=float)
+    return sorted(set(np.searchsorted(d, np.linspace(d[0], d[-1], most)).clip(0, n - 1).tolist()))
+
+
+def _break_wraps(deg):
+    """An angle in degrees with NaN just after each wrap from +180 to -180 (no vertical line across the panel)."""
+    a = np.array(deg, dtype=float)
+    a[np.flatnonzero(np.abs(np.diff(a)) > 180.0) + 1] = np.nan
+    return a
 
 
 def _history(lp, label, center, color=None):
@@ -207,7 +245,7 @@ def plot_lunar(result, out_dir, *, arrows=48) -> list[Path]:
                {"label": f"arrival ({sel.days[-1]:.2f} d after EML1)", "r": sel.r_km[-1], "marker": "*", "color": "tab:orange", "ms": 12}]
         bodies = [{"label": "Moon", "r": np.zeros(3), "radius_km": R_MOON_KM, "color": "0.5"}]
         legs = [{"label": f"selenocentric leg, {sel.revs:.2f} rev", "r": sel.r_km, "u": sel.u, "days": sel.days, "days_label": dl}]
-        kind = f", arrival epoch: {result.arrival}" if result.arrival else ""
+        kind = {"knee": ", arrival epoch at the knee of T_min(t_f)", "free": ", arrival time free"}.get(result.arrival, "")
         paths.append(plot_tmin_plane(legs, out / "lunar_selenocentric.png", refs=refs, points=pts, bodies=bodies, arrows=arrows,
                                      frame="Moon-centred, ICRF axes",
                                      title=f"Selenocentric leg from EML1 at T = {T:g} N: {sel.revs:.3f} rev, {sel.days[-1]:.2f} d, "
@@ -224,9 +262,9 @@ def plot_halo(result, out_dir, *, arrows=48) -> list[Path]:
     halo_NAME_geocentric.png (the thrust arc from the 42164 km circular orbit, the manifold coast and the
     halo orbit at arrival, with the Moon's orbit; geocentric ICRF), halo_NAME_synodic.png (the end of the
     thrust arc, the coast and the halo orbit in the Earth-Moon rotating frame, 10^3 km from the barycentre),
-    halo_NAME_thrust.png (thrust, mass, steering and distance against days from the entry epoch)."""
+    halo_NAME_arrival.png (a close-up of the coast's last days onto the orbit, x-y, x-z and y-z), halo_NAME_thrust.png (thrust, mass, steering and distance against days from the entry epoch)."""
     from ..tmin import cr3bp as C
-    from ..tmin.path import halo_paths
+    from ..tmin.path import collinear_points, halo_paths
 
     if result.leg is None or not result.leg.success:
         raise ValueError(f"halo transfer to {result.problem.orbit}: the Tmin leg did not converge, nothing to plot")
@@ -252,29 +290,33 @@ def plot_halo(result, out_dir, *, arrows=48) -> list[Path]:
                                        f"then {coast:.1f} d on the manifold"))
     # the rotating frame: km from the barycentre (the synodic unit taken as 384400 km)
     L = C.L_KM
-    syn_leg = d["leg_syn"][:, :3] * L
-    near = np.linalg.norm(d["leg_syn"][:, :3] - np.array([1 - C.MU, 0, 0]), axis=1) < 0.6
-    tail = syn_leg[near] if near.any() else syn_leg[-len(syn_leg) // 10:]
-    u_tail = None
-    legs = []
-    if near.any():
-        # the thrust direction in the rotating frame: rotate the ICRF directions by each epoch's axes
-        from ..tmin.ephemeris import moon_geocentric
+    tail = lp.L >= lp.L[-1] - 2 * math.pi * TAIL_REVS
+    from ..tmin.ephemeris import moon_geocentric
 
-        jd = d["jd_entry"] + lp.days[near]
-        rm, vm = moon_geocentric(jd)
-        u_tail = np.array([C.frame_from_moon(rm[k], vm[k]).A @ lp.u[near][k] for k in range(len(jd))])
-        legs.append({"label": "thrust arc within 0.6 L of the Moon", "r": tail, "u": u_tail, "days": lp.days[near], "days_label": dl})
-    refs = [{"label": f"manifold coast, {coast:.1f} d", "r": d["coast_syn"][:, :3] * L, "color": "tab:orange", "ls": "-", "lw": 1.3},
-            {"label": f"{name} (CR3BP, period {result.orbit.period_days:.3f} d)", "r": d["halo_syn"][:, :3] * L, "color": "k", "ls": "-", "lw": 1.5}]
-    pts = [{"label": "manifold entry", "r": d["coast_syn"][0, :3] * L, "marker": "o", "color": "tab:orange"},
-           {"label": "arrival", "r": d["coast_syn"][-1, :3] * L, "marker": "*", "color": "gold", "ms": 12}]
-    bodies = [{"label": "Moon", "r": np.array([1 - C.MU, 0, 0]) * L, "radius_km": R_MOON_KM, "color": "0.5"}]
-    if np.min(np.linalg.norm(np.vstack([d["coast_syn"][:, :3], tail / L]) - np.array([-C.MU, 0, 0]), axis=1)) < 0.5:
-        bodies.append({"label": "Earth", "r": np.array([-C.MU, 0, 0]) * L, "radius_km": R_EARTH_KM, "color": "tab:blue"})
-    paths.append(plot_tmin_plane(legs, out / f"halo_{name}_synodic.png", refs=refs, points=pts, bodies=bodies, arrows=min(arrows, 24),
-                                 frame="Earth-Moon rotating frame, from the barycentre",
-                                 title=f"Onto {name} in the Earth-Moon rotating frame: the coast along the manifold"))
+    rm, vm = moon_geocentric(d["jd_entry"] + lp.days[tail])
+    u_tail = np.array([C.frame_from_moon(rm[k], vm[k]).A @ lp.u[tail][k] for k in range(len(rm))])  # ICRF -> rotating axes
+    legs = [{"label": f"thrust arc, its last {TAIL_REVS:g} revolutions", "r": d["leg_syn"][tail, :3] * L, "u": u_tail, "days": lp.days[tail],
+             "days_label": dl}]
+    coast_syn = d["coast_syn"][:, :3] * L
+    halo = d["halo_syn"][:, :3] * L
+    refs = [{"label": f"manifold coast, {coast:.1f} d ({d['coast_model']} model)", "r": coast_syn, "color": "tab:orange", "ls": "-", "lw": 1.3},
+            {"label": f"{name} (CR3BP, period {result.orbit.period_days:.3f} d)", "r": halo, "color": "k", "ls": "-", "lw": 1.5}]
+    pts = [{"label": "manifold entry (end of thrust)", "r": coast_syn[0], "marker": "o", "color": "tab:orange"},
+           {"label": "arrival on the halo orbit", "r": coast_syn[-1], "marker": "*", "color": "gold", "ms": 12}]
+    moon = {"label": "Moon", "r": np.array([1 - C.MU, 0, 0]) * L, "radius_km": R_MOON_KM, "color": "0.5"}
+    earth = {"label": "Earth", "r": np.array([-C.MU, 0, 0]) * L, "radius_km": R_EARTH_KM, "color": "tab:blue"}
+    l1 = {"label": "L1, L2 (CR3BP)", "r": np.array([[x, 0, 0] for x in collinear_points(C.MU)]) * L, "color": "tab:purple", "ls": "none",
+          "marker": "x"}
+    frame = "Earth-Moon rotating frame (x from the Earth to the Moon, z along the Moon's orbital angular momentum), from the barycentre"
+    paths.append(plot_tmin_plane(legs, out / f"halo_{name}_synodic.png", refs=refs + [l1], points=pts, bodies=[earth, moon], arrows=24, frame=frame,
+                                 title=f"Onto {name} in the Earth-Moon rotating frame: the end of the thrust arc and the manifold coast"))
+    # a close-up of the arrival: the halo orbit and the coast's last days
+    near = d["coast_days"] >= coast - ARRIVAL_DAYS
+    refs_zoom = [{"label": f"manifold coast, last {ARRIVAL_DAYS:g} d", "r": coast_syn[near], "color": "tab:orange", "ls": "-", "lw": 3.0},
+                 dict(refs[1], ls="--", lw=1.2), l1]
+    paths.append(plot_tmin_plane([], out / f"halo_{name}_arrival.png", refs=refs_zoom, points=pts[1:], bodies=[moon], arrows=0, frame=frame,
+                                 limits_of=[halo, coast_syn[near]], planes=("xy", "xz", "yz"), side_by_side=True,
+                                 title=f"Arrival on {name}: the last {ARRIVAL_DAYS:g} d of the coast (rotating frame)"))
     paths.append(plot_tmin_history([_history(lp, "thrust arc", "Earth", "tab:blue")], out / f"halo_{name}_thrust.png", time_label=dl,
                                    title=f"Transfer to {name}: thrust, mass and steering on the thrust arc (m0 {result.problem.m0_kg:g} kg)"))
     return paths

@@ -77,7 +77,7 @@ def register(parser):
     p.add_argument("--candidates", type=int, default=2, help="with --search: entry states solved, the lowest T_min kept (default 2)")
     p.add_argument("--history", metavar="FILE", help="write every continuation/Newton step to FILE (JSON)")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures of the solved transfer to DIR (halo_NAME_geocentric.png, "
-                   "halo_NAME_synodic.png, halo_NAME_thrust.png), one path per line (with --json: the \"plots\" key)")
+                   "halo_NAME_synodic.png, halo_NAME_arrival.png, halo_NAME_thrust.png), one path per line (with --json: the \"plots\" key)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_halo)
 

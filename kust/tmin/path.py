@@ -38,7 +38,7 @@ class LegPath:
     (n, 3) about the central body (gravitational parameter mu, km^3/s^2); mass_kg, thrust_n (n,); u (n, 3)
     the unit thrust direction in the same axes; alpha_deg (in-plane angle of the thrust from the
     transversal direction towards the radial one) and beta_deg (out of the osculating plane, towards the
-    angular momentum); K (n,) the auxiliary longitude, rad."""
+    angular momentum); K (n,) the auxiliary longitude and L (n,) the true longitude, rad (unwrapped)."""
 
     name: str
     mu: float
@@ -51,6 +51,7 @@ class LegPath:
     alpha_deg: np.ndarray
     beta_deg: np.ndarray
     K: np.ndarray
+    L: np.ndarray
 
     @property
     def days(self) -> np.ndarray:
@@ -58,7 +59,8 @@ class LegPath:
 
     @property
     def revs(self) -> float:
-        return abs(float(self.K[-1] - self.K[0])) / (2 * math.pi)
+        """The angular range, revolutions of the true longitude."""
+        return abs(float(self.L[-1] - self.L[0])) / (2 * math.pi)
 
 
 def rtn(ix, iy, L):
@@ -125,7 +127,7 @@ def sample(leg: LegSpec, z, sp=1.0, rtol=1e-11, per_rev=PER_REV, name=None) -> L
     t = Yf[:, D.I_T] * sc.tu
     order = np.argsort(t, kind="stable")
     return LegPath(name or leg.name, float(leg.mu), t[order], r[order], v[order], Yf[order, D.I_M] * leg.m0_kg, Yf[order, D.I_THR] * sc.fu_n,
-                   u[order], alpha[order], beta[order], K[order])
+                   u[order], alpha[order], beta[order], K[order], L[order])
 
 
 def sample_leg(result, rtol=1e-11, per_rev=PER_REV, name=None) -> LegPath:
@@ -217,6 +219,18 @@ def halo_paths(result, per_rev=PER_REV, n_coast=2000) -> dict:
     return {"leg": leg, "coast_days": days, "coast_rv": rv, "coast_syn": syn, "leg_syn": leg_syn, "halo_syn": halo, "halo_geo": halo_geo,
             "moon_geo": rm, "moon_days": jd - jd_e, "moon_at_arrival": rm[-1], "jd_entry": jd_e, "orbit": prob.orbit, "coast_model": pt.model,
             "thrust_n": result.leg.thrust_n}
+
+
+def collinear_points(mu):
+    """x of L1 and L2 in the synodic barycentric frame of the CR3BP with mass ratio mu (scaled): the Moon at
+    1 - mu, L1 and L2 at distances gamma from it, the roots in (0, 1) of Lagrange's quintics
+    gamma^5 -+ (3 - mu) gamma^4 + (3 - 2 mu) gamma^3 - mu gamma^2 +- 2 mu gamma - mu = 0 (upper signs L1)."""
+    out = []
+    for s in (-1.0, 1.0):  # L1 (s = -1, between the primaries) and L2 (s = +1, beyond the Moon)
+        roots = np.roots([1.0, s * (3.0 - mu), 3.0 - 2.0 * mu, -mu, -s * 2.0 * mu, -mu])
+        g = min(float(r.real) for r in roots if abs(r.imag) < 1e-12 and 0.0 < r.real < 1.0)
+        out.append(1.0 - mu + s * g)
+    return tuple(out)
 
 
 def _to_synodic(rv, jd):

@@ -38,7 +38,8 @@ def test_sampled_path_obeys_the_dynamics_with_the_primer_direction():
                     c_kms=30.0, time_mode="fixed", t0_s=0.0, tf_s=1e5)
     z = np.array([0.3, 0.1, -0.2, 0.05, 0.02, -0.01, 0.4, 0.02, -0.1, 4 * math.pi])
     lp = P.sample(leg, z, 0.0, per_rev=4000)
-    assert lp.revs == pytest.approx(2.0, rel=1e-12)
+    assert lp.K[-1] - lp.K[0] == pytest.approx(4 * math.pi, rel=1e-12)
+    assert lp.revs == pytest.approx(2.0, rel=1e-4)  # L = K + L_K: not a solution, so not exactly the leg's range
     assert np.all(np.diff(lp.t_s) > 0)
     assert np.allclose(np.linalg.norm(lp.u, axis=1), 1.0, atol=1e-12)
     assert np.ptp(lp.thrust_n) < 1e-12 * lp.thrust_n[0] and lp.thrust_n[0] > 1.0
@@ -156,10 +157,12 @@ def test_halo_figures_of_a_short_leg_to_a_cr3bp_manifold_entry(tmp_path):
     d = P.halo_paths(res)
     assert np.linalg.norm(d["leg"].r_km[-1] - e.rv[:3]) < 1e-2
     assert np.linalg.norm(d["coast_rv"][0, :3] - e.rv[:3]) < 1.0  # the coast starts at the entry (the CR3BP state put in the ICRF)
-    gap = np.min(np.linalg.norm(d["halo_syn"][:, :3] - d["coast_syn"][-1, :3], axis=1)) * 384400.0
-    assert gap < 50.0  # ... and ends on the halo orbit (1e-6 offset)
+    assert np.linalg.norm(d["coast_syn"][-1, :3] - e.point.on_orbit[:3]) * 384400.0 < 5.0  # ... and ends on the halo orbit
+    gap = np.min(np.linalg.norm(d["halo_syn"][:, :3] - e.point.on_orbit[:3], axis=1)) * 384400.0
+    assert gap < 500.0  # which is drawn through that point (600 samples a period)
     paths = plot_halo(res, tmp_path)
-    assert [p.name for p in paths] == ["halo_L1NRHO_geocentric.png", "halo_L1NRHO_synodic.png", "halo_L1NRHO_thrust.png"]
+    assert [p.name for p in paths] == ["halo_L1NRHO_geocentric.png", "halo_L1NRHO_synodic.png", "halo_L1NRHO_arrival.png",
+                                          "halo_L1NRHO_thrust.png"]
     for p in paths:
         w, h = png_size(p)
         assert 700 <= w <= 1800 and 500 <= h <= 1800 and p.stat().st_size > 30_000, (p, w, h)
@@ -203,7 +206,8 @@ def test_cli_halo_plot_writes_the_three_figures(tmp_path):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr
     printed = [Path(p) for p in out.stdout.split() if p.endswith(".png")]
-    assert [p.name for p in printed] == ["halo_L1NRHO_geocentric.png", "halo_L1NRHO_synodic.png", "halo_L1NRHO_thrust.png"]
+    assert [p.name for p in printed] == ["halo_L1NRHO_geocentric.png", "halo_L1NRHO_synodic.png", "halo_L1NRHO_arrival.png",
+                                          "halo_L1NRHO_thrust.png"]
     for p in printed:
         w, h = png_size(p)
         assert 700 <= w <= 1800 and 500 <= h <= 1800 and p.stat().st_size > 50_000, (p, w, h)
