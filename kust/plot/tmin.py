@@ -50,7 +50,7 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
     legs: dicts with "label", "r" (n, 3) km, optionally "days" (n,) (the path is then coloured by time, with a
     colour bar) and "u" (n, 3) unit thrust directions (about ``arrows`` arrows along the leg, of a fixed length
     ``arrow_frac`` of the panel: the projection of the direction, so a short arrow points out of the plane);
-    refs: dicts with "label", "r" (n, 3) km, optional "color", "ls"; points: "label", "r" (3,) km, optional
+    refs: dicts with "label", "r" (n, 3) km, optional "color", "ls", "lw", "marker", "zorder" (3: over the legs); points: "label", "r" (3,) km, optional
     "marker", "color"; bodies: "label", "r" (3,) km, "radius_km", "color" (a disc of the body's radius, at
     least a few points wide); limits_of: the (n, 3) km arrays the axis limits are fitted to (default: everything
     drawn; what lies outside is clipped, for a close-up); side_by_side: the panels in one row instead of one column."""
@@ -65,7 +65,7 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
     widths = [x1 - x0 for x0, x1, _, _ in lims]
     heights = [max(y1 - y0, 0.25 * (x1 - x0)) for x0, x1, y0, y1 in lims]
     if side_by_side:
-        fig, ax = _figure(5.0 * len(planes) + 1.5, 7.0, cols=len(planes))
+        fig, ax = _figure(4.5 * len(planes) + 1.5, 7.0, cols=len(planes))
         ax[0, 0].get_gridspec().set_width_ratios([w / h for h, w in zip(heights, widths)])
         ax = ax.T
     else:
@@ -79,7 +79,7 @@ def plot_tmin_plane(legs, path, *, refs=(), points=(), bodies=(), arrows=48, tit
         for rf in refs:
             r = np.asarray(rf["r"], dtype=float) / scale_km
             a.plot(r[:, i], r[:, j], color=rf.get("color", "0.45"), ls=rf.get("ls", "--"), lw=rf.get("lw", 1.0), marker=rf.get("marker"),
-                   label=rf["label"])
+                   zorder=rf.get("zorder", 2), label=rf["label"])
         for n, lg in enumerate(legs):
             r = np.asarray(lg["r"], dtype=float) / scale_km
             days = lg.get("days")
@@ -229,7 +229,8 @@ def plot_lunar(result, out_dir, *, arrows=48) -> list[Path]:
     dl = "days from the EML1 epoch (2021-09-18 12:00 UTC)"
     if geo is not None:
         refs = [{"label": "Moon's orbit (DE421) during the leg", "r": d["moon_geo"][d["moon_days"] <= 0.0], "color": "tab:gray", "ls": "--"},
-                {"label": "initial orbit (hp 4500 km, ha 50000 km, i 28 deg)", "r": d["initial"], "color": "tab:green", "ls": "-", "lw": 1.4}]
+                {"label": "initial orbit (hp 4500 km, ha 50000 km, i 28 deg)", "r": d["initial"], "color": "tab:green", "ls": "-", "lw": 1.6,
+                 "zorder": 3}]
         pts = [{"label": f"departure ({-geo.days[0]:.2f} d before EML1)", "r": geo.r_km[0], "marker": "^", "color": "tab:green"},
                {"label": "EML1 at arrival", "r": geo.r_km[-1], "marker": "D", "color": "gold"}]
         bodies = [{"label": "Earth", "r": np.zeros(3), "radius_km": R_EARTH_KM, "color": "tab:blue"},
