@@ -308,13 +308,13 @@ def plot_halo(result, out_dir, *, arrows=48) -> list[Path]:
     earth = {"label": "Earth", "r": np.array([-C.MU, 0, 0]) * L, "radius_km": R_EARTH_KM, "color": "tab:blue"}
     l1 = {"label": "L1, L2 (CR3BP)", "r": np.array([[x, 0, 0] for x in collinear_points(C.MU)]) * L, "color": "tab:purple", "ls": "none",
           "marker": "x"}
-    frame = "Earth-Moon rotating frame (x from the Earth to the Moon, z along the Moon's orbital angular momentum), from the barycentre"
+    frame = "Earth-Moon rotating frame, barycentric: x Earth to Moon, z along the Moon's orbital angular momentum"
     paths.append(plot_tmin_plane(legs, out / f"halo_{name}_synodic.png", refs=refs + [l1], points=pts, bodies=[earth, moon], arrows=24, frame=frame,
                                  title=f"Onto {name} in the Earth-Moon rotating frame: the end of the thrust arc and the manifold coast"))
     # a close-up of the arrival: the halo orbit and the coast's last days
     near = d["coast_days"] >= coast - ARRIVAL_DAYS
     refs_zoom = [{"label": f"manifold coast, last {ARRIVAL_DAYS:g} d", "r": coast_syn[near], "color": "tab:orange", "ls": "-", "lw": 3.0},
-                 dict(refs[1], ls="--", lw=1.2), l1]
+                 dict(refs[1], ls="--", lw=1.2)]
     paths.append(plot_tmin_plane([], out / f"halo_{name}_arrival.png", refs=refs_zoom, points=pts[1:], bodies=[moon], arrows=0, frame=frame,
                                  limits_of=[halo, coast_syn[near]], planes=("xy", "xz", "yz"), side_by_side=True,
                                  title=f"Arrival on {name}: the last {ARRIVAL_DAYS:g} d of the coast (rotating frame)"))
