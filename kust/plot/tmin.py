@@ -166,7 +166,7 @@ def plot_tmin_history(series, path, *, title="", time_label="days") -> Path:
     a_t.set_ylim(0.0, 1.35 * tmax if tmax > 0 else 1.0)
     a_t.set_ylabel("thrust magnitude, N (solid)")
     a_acc.set_ylim(0.0, 1.35 * amax if amax > 0 else 1.0)
-    a_acc.set_ylabel("thrust acceleration T/m, mm/s^2 (dashed)")
+    a_acc.set_ylabel("T/m, mm/s^2 (dashed)")
     a_m.set_ylabel("mass, kg")
     row = 2
     if ang:

@@ -24,6 +24,8 @@ Modules:
 - ``leg``         unperturbed heliocentric leg between fixed states and epochs (`kust tmin leg`)
 - ``flyby_leg``   a tour leg with given end velocities, reached from its Lambert arc (OM continuation in u)
 - ``tour_legs``   every leg of a tour with the velocities it implies, ``leg_task`` (`kust tmin tour`)
+- ``path``        solved legs sampled again: Cartesian states, mass and the thrust direction (primer vector) in time,
+                  and what the figures of `kust tmin lunar|halo --plot` draw (``kust.plot.tmin``)
 - ``analytic``    the quasi-circular spiral check
 - ``cli``         `kust tmin eml1|lunar|leg|tour|halo`
 """
