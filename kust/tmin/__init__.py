@@ -25,6 +25,8 @@ Modules:
 - ``flyby_leg``   a tour leg with given end velocities, reached from its Lambert arc (OM continuation in u)
 - ``tour_legs``   every leg of a tour with the velocities it implies, ``leg_task`` (`kust tmin tour`)
 - ``flyby_velocities``  the same with the flyby velocities (and launch v_inf) chosen (`kust tmin tour --free-flyby`)
+- ``path``        solved legs sampled again: Cartesian states, mass and the thrust direction (primer vector) in time,
+                  and what the figures of `kust tmin lunar|halo --plot` draw (``kust.plot.tmin``)
 - ``analytic``    the quasi-circular spiral check
 - ``cli``         `kust tmin eml1|lunar|leg|tour|halo`
 """
