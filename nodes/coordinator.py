@@ -173,8 +173,7 @@ class Coordinator:
             cands, n_problems = self._check_result(msg)
         except Exception as exc:  # whatever is wrong with it, it is an invalid result, not a crash
             self.node.reject(str(sample.key_expr), sample.payload.to_bytes(), f"TaskResult: field 'data': {exc}")
-            if self.queue.fail(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {exc}").status == "gave_up":
-                self.log.error("task %s given up after an invalid result", msg.task_id)
+            self.queue.invalid(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {exc}")
             return
         o = self.queue.complete(msg.task_id, msg.worker_id, msg.attempt)
         if o.status == "accepted":

@@ -92,8 +92,7 @@ class PlanRun:
         if problems:
             why = "; ".join(problems[:3]) + (f" (and {len(problems) - 3} more)" if len(problems) > 3 else "")
             node.reject(key, payload, f"TaskResult: field 'data': {why}")
-            if co.queue.fail(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {why}").status == "gave_up":
-                self.log.error("task %s given up after an invalid result", msg.task_id)
+            co.queue.invalid(msg.task_id, msg.worker_id, msg.attempt, f"invalid result: {why}")
             return
         o = co.queue.complete(msg.task_id, msg.worker_id, msg.attempt)
         if o.status == "accepted":

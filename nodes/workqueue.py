@@ -28,6 +28,8 @@ coordinator turns them on):
 - a task's re-issue budget is charged at most once per worker: one worker losing the same task again
   and again (a grabber, or a worker that crashes on it) cannot use up the budget meant for distinct
   failures; each loss is a strike against the worker, and after ``max_strikes`` it gets no more work;
+- a result that fails the content checks (``invalid``) is a strike against its worker, not a failure
+  of the task: junk answers cannot give a task up;
 - ``stalled(now, after_s)``: tasks remain and no worker that may get work has been live for ``after_s``.
 
 Time is passed in by the caller (seconds on any monotonic clock), so the machine is deterministic and
@@ -333,6 +335,29 @@ class WorkQueue:
         self._n_pending += 1
         self._pending.appendleft(task_id)
         return Outcome("retry", task_id, attempt, f"{e.failures} failure(s)")
+
+    def invalid(self, task_id: str, worker_id: str, attempt: int, error: str = "") -> Outcome:
+        """The worker's result failed the content checks. The task goes back to the queue ('retry') without
+        charging its failure budget, and the worker gets a strike: otherwise a fake worker answering with
+        junk (without authentication anyone may, under any id) would get the same task back at once and
+        give it up after ``max_failures`` answers. 'stale', 'duplicate', 'unknown' as for :meth:`fail`."""
+        e = self._tasks.get(task_id)
+        if e is None:
+            return Outcome("unknown", task_id, attempt)
+        if e.state == DONE:
+            self.n_duplicates += 1
+            return Outcome("duplicate", task_id, attempt)
+        if e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt:
+            self.n_stale += 1
+            return Outcome("stale", task_id, attempt, f"current attempt is {e.attempt} held by {e.worker_id or 'nobody'}")
+        self._assigned.pop(task_id, None)
+        e.errors.append(f"attempt {attempt} on {worker_id}: {error}")
+        e.worker_id = ""
+        self.strikes[worker_id] = self.strikes.get(worker_id, 0) + 1
+        e.state = PENDING
+        self._n_pending += 1
+        self._pending.appendleft(task_id)
+        return Outcome("retry", task_id, attempt, "invalid result")
 
     def _withdraw(self, e: _Entry, why: str) -> Outcome:
         tid = e.spec.task_id

@@ -28,15 +28,17 @@ STRIDE = 3  # 479 asteroids x 401 epochs x 17 tofs in 8 tasks: a few seconds on 
 TIMEOUT = 240
 
 
-def _profile(tmp_path, extra="", run_extra=""):
+def _profile(tmp_path, extra="", run_extra="", tables=""):
     p = write_profile(tmp_path / "p.toml", extra=extra, stride=STRIDE)
     if run_extra:
         p.write_text(p.read_text().replace('workers = 2\n', f'workers = 2\n{run_extra}\n'))
+    if tables:
+        p.write_text(p.read_text() + "\n" + tables)
     return p
 
 
-def _run(tmp_path, *args, extra="", run_extra=""):
-    prof = _profile(tmp_path, extra, run_extra)
+def _run(tmp_path, *args, extra="", run_extra="", tables=""):
+    prof = _profile(tmp_path, extra, run_extra, tables)
     return KustRun(["--profile", str(prof), "--out", str(tmp_path / "out"), *args], cwd=tmp_path)
 
 
@@ -165,10 +167,13 @@ def test_lost_workers_are_restarted_and_a_lost_recorder_is_reported_with_exit_0(
 def test_config_and_cli_probes_get_one_line_and_exit_2(tmp_path):
     cases = {
         '[screener]\nheartbeat_s = "often"\n': "[screener] heartbeat_s: expected a positive number, got 'often'",
-        "[coordinator]\nlease_sec = 30\n": "[coordinator] lease_sec: unknown key",
+        "[coordinator]\nlease_sec = 30\n": "[coordinator] unknown key 'lease_sec'",
+        "[screener]\nlease_sec = 30\n": "[screener] lease_sec: unknown key",
+        "[recorder]\nlease_sec = 30\n": "[recorder] lease_sec: unknown key",
         "[recorder]\nchunk_size = -1\n": "[recorder] chunk_size: expected an integer >= 1024",
         "[shooter]\nprefetch = 3\n": "[shooter] prefetch: expected true or false",
-        "[coordinator]\nx = " + "[" * 200 + "]" * 200 + "\n": "nested at most 32 deep",
+        "[coordinator]\nx = " + "[" * 200 + "]" * 200 + "\n": "[coordinator] unknown key 'x'",
+        "[screener]\nheartbeat_s = " + "[" * 200 + "]" * 200 + "\n": "[screener] heartbeat_s: expected a positive number",
     }
     for text, expected in cases.items():
         prof = tmp_path / "bad.toml"
@@ -209,7 +214,10 @@ def test_a_standalone_worker_without_coordinator_gives_up(tmp_path):
 @pytest.mark.slow
 def test_a_task_grabber_cannot_exhaust_the_reissue_budget(tmp_path, reference):
     """A fake worker with a live token takes every task it can and never answers (no auth)."""
-    run = _run(tmp_path, "--no-auth", extra="lease_s = 2.0\nmax_reissues = 1\nmax_strikes = 3")
+    # the real screeners hold one task at a time: a heartbeat renews only the task a worker computes, so a
+    # prefetched task of an honest screener would expire too when a task takes longer than lease_s
+    run = _run(tmp_path, "--no-auth", extra="lease_s = 2.0\nmax_reissues = 1\nmax_strikes = 3",
+               tables="[screener]\nprefetch = false\n")
     sessions = []
     try:
         _up(run)
@@ -279,13 +287,64 @@ def test_a_flood_of_junk_costs_less_than_twice_the_run(tmp_path, reference):
 
 @pytest.mark.slow
 def test_every_screener_killed_and_no_restarts_left_fails_the_run_with_a_clear_message(tmp_path):
-    run = _run(tmp_path, extra="stall_s = 3.0", run_extra="max_restarts = 0")
+    # stall_s counts from the coordinator's start, before the screeners' warm-up: longer than a start-up
+    stall_s = 20.0
+    run = _run(tmp_path, extra=f"stall_s = {stall_s}", run_extra="max_restarts = 0")
     try:
         _up(run)
         pids = node_pids(run.proc.pid)
+        t0 = time.monotonic()
         for nid in ("screener-1", "screener-2"):
             os.kill(pids[nid], signal.SIGKILL)
-        assert _finish(run, 60) == 1, run.output
+        rc = _finish(run, stall_s + 60)
+        took = time.monotonic() - t0
     finally:
         run.kill_everything()
+    assert rc == 1, run.output
+    assert took < stall_s + 30, took  # a bounded wait, not a silent one
     assert "stalled:" in run.output and "no live worker" in run.output, run.output
+
+
+def test_a_fake_worker_returning_fabricated_transfers_changes_nothing(tmp_path, reference):
+    """Without authentication, `evil-1` (a liveliness token of its own) asks for work and answers every task
+    it gets at once with a fabricated transfer (a 1-day flight at |v_inf| 0.001 km/s): each is rejected by
+    the coordinator's check, the task goes to a real screener, and stage1.json is unchanged."""
+    run = _run(tmp_path, "--no-auth")
+    sessions = []
+    forged = 0
+    try:
+        _up(run)
+        endpoint, run_id = endpoint_and_run(run.proc.pid)
+        s = _client(endpoint)
+        sessions.append(s)
+        token = s.liveliness().declare_token(f"kust/{run_id}/alive/screener/evil-1")  # noqa: F841 (kept alive)
+        pub = s.declare_publisher(f"kust/{run_id}/results/evil-1", congestion_control=zenoh.CongestionControl.BLOCK)
+        seq = M.Sequencer(run_id, "evil-1")
+        for _ in range(300):  # bounded: ask until the run is over
+            if run.proc.poll() is not None:
+                break
+            req = M.WorkRequest(header=seq.header(), worker_id="evil-1", role="screener")
+            for r in s.get(f"kust/{run_id}/work/screener", payload=M.encode(req), timeout=2.0):
+                if r.ok is None:
+                    continue
+                reply = M.decode(r.ok.payload.to_bytes())
+                if reply.status != "task":
+                    continue
+                t = reply.task
+                launch = float(t.params["launch_first_mjd"])
+                cand = {"body": t.params["bodies"][0], "launch_mjd": launch, "arrival_mjd": launch + 1.0,
+                        "vinf_kms": [0.001, 0.0, 0.0], "vinf_norm_kms": 0.001}
+                pub.put(M.encode(M.TaskResult(header=seq.header(t.id), task_id=t.task_id, kind=t.kind, attempt=t.attempt,
+                                              worker_id="evil-1", elapsed_s=0.1, data={"candidates": [cand], "n_problems": 1})))
+                forged += 1
+            time.sleep(0.05)  # the fake worker's own pace, not a wait for a condition
+        rc = _finish(run)
+    finally:
+        for s in sessions:
+            close_session(s)
+        run.kill_everything()
+    assert forged >= 1
+    assert rc == 0, run.output
+    assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
+    log = (tmp_path / "out" / "nodes.log").read_text()
+    assert "evil-1" in log and "rejected" in log, log[-2000:]
