@@ -144,7 +144,7 @@ def history(rec: Recording, v: Verification, end_index: int, data_ok, on_issue=N
                 continue
             ok, why = data_ok(msg, tries)
             if not ok:
-                v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): counted as a failure")
+                v.notes.append(f"result for {msg.task_id} from {msg.worker_id} has invalid data ({why}): rejected, the task re-queued")
                 if holder.get(msg.task_id) == (msg.worker_id, msg.attempt) and state.get(msg.task_id) == "assigned":
                     state[msg.task_id] = "pending"
                 continue
