@@ -138,7 +138,11 @@ def history(rec: Recording, v: Verification, end_index: int, data_ok, on_issue=N
                 v.differ(f"result for {msg.task_id} from {msg.worker_id}: no such task was issued")
                 continue
             if not any(t.attempt == msg.attempt and t.worker_id == msg.worker_id for t in tries):
-                v.differ(f"result for {msg.task_id} attempt {msg.attempt} from {msg.worker_id}: that attempt was not issued to that worker")
+                # the work queue ignores it (WorkQueue.complete: 'unknown'); without authentication anyone can
+                # send one in any worker's name, so it is hostile input, not a decision
+                v.notes.append(f"result for {msg.task_id} attempt {msg.attempt} from {msg.worker_id}: that attempt was not issued "
+                               "to that worker (ignored)")
+                continue
             if msg.task_id in accepted:
                 duplicates[msg.task_id].append(e)
                 continue

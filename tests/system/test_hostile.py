@@ -348,3 +348,48 @@ def test_a_fake_worker_returning_fabricated_transfers_changes_nothing(tmp_path, 
     assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
     log = (tmp_path / "out" / "nodes.log").read_text()
     assert "evil-1" in log and "rejected" in log, log[-2000:]
+
+
+def test_without_authentication_results_forged_in_a_real_workers_name_change_nothing(tmp_path, reference):
+    """Anyone on the host sees the Task messages: the first task is answered at once in its holder's name with
+    a fabricated transfer (rejected by the content check; the holder's own result is taken when it comes),
+    the second in the other screener's name (an attempt never issued to it: ignored). stage1.json is
+    unchanged and `kust replay --verify` says OK, with both as notes."""
+    run = _run(tmp_path, "--no-auth")
+    sessions, sent = [], []
+    try:
+        _up(run)
+        endpoint, run_id = endpoint_and_run(run.proc.pid)
+        s = _client(endpoint)
+        sessions.append(s)
+        lock = threading.Lock()
+
+        def on_task(sample):
+            t = M.decode(sample.payload.to_bytes(), M.Task)
+            with lock:
+                if len(sent) >= 2 or t.attempt != 1:
+                    return
+                who = t.worker_id if not sent else ("screener-2" if t.worker_id == "screener-1" else "screener-1")
+                launch = float(t.params["launch_first_mjd"])
+                cand = {"body": t.params["bodies"][0], "launch_mjd": launch, "arrival_mjd": launch + 1.0,
+                        "vinf_kms": [0.001, 0.0, 0.0], "vinf_norm_kms": 0.001}
+                seq = M.Sequencer(run_id, who, start=10**6)
+                s.put(f"kust/{run_id}/results/{who}", M.encode(M.TaskResult(
+                    header=seq.header(t.id), task_id=t.task_id, kind=t.kind, attempt=t.attempt, worker_id=who, elapsed_s=0.1,
+                    data={"candidates": [cand], "n_problems": 1})), congestion_control=zenoh.CongestionControl.BLOCK)
+                sent.append((t.task_id, who == t.worker_id))
+
+        s.declare_subscriber(f"kust/{run_id}/tasks/*", on_task)
+        rc = _finish(run)
+    finally:
+        for s in sessions:
+            close_session(s)
+        run.kill_everything()
+    assert rc == 0, run.output
+    assert len(sent) == 2 and [holder for _, holder in sent] == [True, False], sent
+    assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
+    rv = subprocess.run([sys.executable, "-m", "kust", "replay", str(tmp_path / "out" / "run.mcap"), "--verify"],
+                        capture_output=True, text=True, timeout=120)
+    assert rv.returncode == 0 and "OK: every decision re-derives" in rv.stdout, rv.stdout + rv.stderr
+    assert f"result for {sent[0][0]} from " in rv.stdout and "has invalid data" in rv.stdout, rv.stdout
+    assert f"result for {sent[1][0]} attempt 1 from " in rv.stdout and "not issued to that worker (ignored)" in rv.stdout, rv.stdout
