@@ -394,8 +394,10 @@ class RejectionSummary:
     ``due(now)`` returns, once per ``interval_s`` and pair, ``(sender, key, count, last error, last size,
     last head, span_s)`` for the ones summed since the last report."""
 
-    MAX_PAIRS = 4096
-    """Pairs remembered; beyond that, rejections are summed under ('*', '*') (a flood of new ids)."""
+    MAX_PAIRS = 32
+    """Pairs remembered (each reported at once on its first rejection); beyond that, rejections are summed
+    under ('*', '*') (a flood of new claimed ids: 20 000 junk payloads each claiming another sender were
+    20 000 log lines and Rejected messages per node with 4096)."""
 
     def __init__(self, interval_s: float = 2.0):
         if not interval_s > 0:

@@ -393,3 +393,37 @@ def test_without_authentication_results_forged_in_a_real_workers_name_change_not
     assert rv.returncode == 0 and "OK: every decision re-derives" in rv.stdout, rv.stdout + rv.stderr
     assert f"result for {sent[0][0]} from " in rv.stdout and "has invalid data" in rv.stdout, rv.stdout
     assert f"result for {sent[1][0]} attempt 1 from " in rv.stdout and "not issued to that worker (ignored)" in rv.stdout, rv.stdout
+
+
+def test_a_flood_of_junk_claiming_20000_senders_is_reported_a_bounded_number_of_times(tmp_path, reference):
+    """20 000 malformed payloads in a fraction of a second on four keys, each claiming another sender (so
+    that rejections cannot be summed per sender): the result is unchanged, and the nodes' log lines and
+    Rejected messages stay bounded (they are summed once a node has seen RejectionSummary.MAX_PAIRS)."""
+    import msgpack
+
+    run = _run(tmp_path, "--no-auth")
+    sessions = []
+    try:
+        _up(run)
+        endpoint, run_id = endpoint_and_run(run.proc.pid)
+        s = _client(endpoint)
+        sessions.append(s)
+        pubs = [s.declare_publisher(f"kust/{run_id}/{k}", congestion_control=zenoh.CongestionControl.BLOCK)
+                for k in ("results/evil-1", "failures/evil-1", "status/evil-1", "finished")]
+        for i in range(20000):
+            pubs[i % len(pubs)].put(msgpack.packb({"_type": "kust.TaskResult/1", "header": {"sender": f"e{i:05d}"}, "x": i}))
+        rc = _finish(run)
+    finally:
+        for s in sessions:
+            close_session(s)
+        run.kill_everything()
+    assert rc == 0, run.output
+    assert (tmp_path / "out" / "stage1.json").read_bytes() == reference
+    log = (tmp_path / "out" / "nodes.log").read_text()
+    n_lines = sum("rejected" in line for line in log.splitlines())
+    rep = subprocess.run([sys.executable, "-m", "kust", "inspect", "--json", str(tmp_path / "out" / "run.mcap")],
+                         capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr
+    n_rejected_msgs = sum(c["count"] for c in json.loads(rep.stdout)["channels"] if c["type"] == "kust.Rejected/1")
+    print(f"flood from 20 000 claimed senders: {n_lines} log lines, {n_rejected_msgs} Rejected messages")
+    assert n_lines < 500 and n_rejected_msgs < 500, (n_lines, n_rejected_msgs)
