@@ -100,7 +100,7 @@ def history(rec: Recording, v: Verification, end_index: int, data_ok, on_issue=N
     reissue_causes = Counter()
     reissued_tasks = {}
     n_withdrawals = 0
-    for e in events:
+    for e in _results_after_their_tasks(events):
         msg = e.msg
         if e.index > end_index:
             if isinstance(msg, (M.TaskResult, M.TaskFailure)):
@@ -170,6 +170,31 @@ def history(rec: Recording, v: Verification, end_index: int, data_ok, on_issue=N
     return History(issues, accepted, duplicates, counted_failures, failure_msgs, reissue_causes, reissued_tasks, n_withdrawals)
 
 
+def _results_after_their_tasks(events: list) -> list:
+    """The events with each TaskResult or TaskFailure recorded before the Task of its attempt (same task id,
+    attempt and worker) moved to just after that Task. The coordinator publishes a Task before anyone can
+    answer it, so it always sees the answer after; but an answer sent the instant the Task was seen (only
+    a hostile sender is that fast: without authentication anyone sees the Task messages) can reach the
+    recorder first (measured: 22 us before it)."""
+    issued = {(e.msg.task_id, e.msg.attempt, e.msg.worker_id) for e in events if isinstance(e.msg, M.Task)}
+    out, early, seen = [], defaultdict(list), set()
+    for e in events:
+        m = e.msg
+        if isinstance(m, M.Task):
+            k = (m.task_id, m.attempt, m.worker_id)
+            seen.add(k)
+            out.append(e)
+            out.extend(early.pop(k, ()))
+            continue
+        if isinstance(m, (M.TaskResult, M.TaskFailure)):
+            k = (m.task_id, m.attempt, m.worker_id)
+            if k in issued and k not in seen:
+                early[k].append(e)
+                continue
+        out.append(e)
+    return out
+
+
 def record_history_facts(v: Verification, h: History) -> None:
     v.facts["tasks_issued"] = len(h.issues)
     v.facts["task_messages"] = sum(len(x) for x in h.issues.values())
@@ -181,11 +206,24 @@ def record_history_facts(v: Verification, h: History) -> None:
     v.facts["counted_failures"] = h.counted_failures
 
 
+TIMINGS = ("wall_s", "integration_s")
+"""Keys of a result's data that measure time (a shooting result's, at any depth): two honest computations of
+a task differ there and nowhere else."""
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(x) for k, x in value.items() if k not in TIMINGS}
+    if isinstance(value, list):
+        return [_without_timings(x) for x in value]
+    return value
+
+
 def check_duplicates(v: Verification, h: History) -> None:
     for tid, dups in h.duplicates.items():
         first = h.accepted[tid].msg
         for d in dups:
-            if _normal(d.msg.data) != _normal(first.data):
+            if _without_timings(_normal(d.msg.data)) != _without_timings(_normal(first.data)):
                 v.differ(f"task {tid}: duplicate result from {d.msg.worker_id} (attempt {d.msg.attempt}) carries different data "
                          f"than the accepted one from {first.worker_id} (attempt {first.attempt})")
 

@@ -106,7 +106,9 @@ def _forged(seq, task, items, worker):
 def test_forged_expansion_and_final_stage_results_change_nothing(tmp_path, auth):
     """With authentication, the attacker uses expander-1's own credentials (and cannot publish on
     expander-2's key); without, it is a fake expander `evil-1` with a liveliness token of its own."""
-    prof = _profile(tmp_path, extra="max_strikes = 20")  # the attacker's strikes must not bar expander-1 here
+    # the attacker's strikes must not bar expander-1 here; a real expander holds one task at a time, so that
+    # the attacker, asking every 20 ms, also gets some of a short final stage's tasks
+    prof = _profile(tmp_path, extra="max_strikes = 20\nmax_held = 1")
     ref = _reference(prof)
     out = tmp_path / "out"
     run = KustRun(["--profile", str(prof), "--out", str(out), *([] if auth else ["--no-auth"])], cwd=tmp_path)
@@ -146,7 +148,7 @@ def test_forged_expansion_and_final_stage_results_change_nothing(tmp_path, auth)
                     other.put(M.encode(_forged(M.Sequencer(run_id, "expander-2", start=10**6), t, items, "expander-2")))
                 mine.put(M.encode(_forged(seq, t, items, me)))
                 sent.append((t.task_id, why))
-                time.sleep(0.3)  # the task goes back to the front of the queue: let a real expander take it
+                time.sleep(0.1)  # the task goes back to the front of the queue: let a real expander take it
             time.sleep(0.02)  # the attacker's own pace
         rc = run.wait(TIMEOUT)
     finally:
