@@ -16,7 +16,8 @@ the lease at the coordinator.
 
 With ``prefetch`` (default on) the worker asks for its next task as soon as it has one, so the query
 round trip overlaps the computation instead of adding to it; it then holds at most two tasks (the
-coordinator renews the leases of every task a heartbeating worker holds, and re-issues both if it dies).
+coordinator renews the lease of the task a heartbeat names as being computed; a prefetched task's lease runs
+from its issue, so ``lease_s`` must exceed one task's duration — and both are re-issued if the worker dies).
 
 Options: ``query_timeout_s`` (default 2), ``max_backoff_s`` (default 1), ``heartbeat_s`` (default 1),
 ``coordinator_timeout_s`` (default 600: with no coordinator answering for this long, the worker gives

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import constants as C
 from ..errors import InputError
-from . import screening
+from . import recheck, screening
 from .bush import Branch, branch_from_transfer
 from .capacity import branch_excess
 from .config import BushConfig, CapacityConfig, ExpandConfig, FinishConfig
@@ -239,6 +239,39 @@ class Expand:
                          for c, e in zip(result.items, ex) if e > 1e-6]
         problems += [f"parent ...{k[0][-1]}: {n} children (more than {ecfg.max_children} each)" for k, n in per.items()
                      if n > ecfg.max_children * n_par[k]]
+        if problems:
+            return problems
+        problems += recheck.impulse_problems(result.items, ecfg.window + 1)
+        return problems + Expand.sample_problems(task, result, n_par)
+
+    SAMPLE = 2
+    """Parents of a task whose expansion is computed again by :meth:`check_result`."""
+
+    @staticmethod
+    def sample_problems(task: ExpandTask, result: StageResult, n_par: dict) -> list:
+        """Expand a deterministic sample of the task's parents again, one by one: every child each gives
+        must be in the result, and a parent no other parent shares its bodies and fixed epochs with must have
+        exactly those children (nothing withheld, nothing added)."""
+        problems = []
+        W = task.expand.window
+        have = [c.as_dict() for c in result.items]
+        for i in recheck.sample_indices(task.task_id, len(task.parents), Expand.SAMPLE):
+            p = task.parents[i]
+            again = Expand.run_task(ExpandTask(task.task_id, task.stage, (p,), task.expand, task.capacity, task.rank_kg_per_year))
+            want = [c.as_dict() for c in again.items]
+            missing = [c for c in want if c not in have]
+            if missing:
+                problems.append(f"parent ...{p.bodies[-1]}: {len(missing)} of its {len(want)} children are not in the result "
+                                f"(expanded again here)")
+                continue
+            s = len(p.bodies) + 1 - min(W, len(p.bodies) + 1)
+            key = (p.bodies, p.epochs[: s + 1])
+            if n_par.get(key) == 1:
+                mine = [c.as_dict() for c in result.items if c.bodies[:-1] == p.bodies
+                        and c.epochs[: s + 1] == p.epochs[: s + 1]]
+                if mine != want:
+                    problems.append(f"parent ...{p.bodies[-1]}: the result has {len(mine)} children for it, "
+                                    f"expanded again here it has {len(want)}")
         return problems
 
     @staticmethod
@@ -292,11 +325,36 @@ class Finish:
                 problems.append(f"{where}: final mass {t.final_mass_kg:.3f} kg below {C.GTOC4_MDRY_KG} kg")
             if not b.duration_days < C.GTOC4_MAX_DURATION_DAYS:
                 problems.append(f"{where}: duration {b.duration_days} d not < {C.GTOC4_MAX_DURATION_DAYS} d")
+        problems += recheck.rendezvous_problems(result.items)
+        if problems:
+            return problems
         if task.capacity.enabled and result.items:
             ex = branch_excess([t.branch for t in result.items], task.capacity.thrust_n, task.capacity.duty,
                                np.array([t.rendezvous_dv_kms for t in result.items]))
             problems += [f"tour {'-'.join(t.branch.bodies[-3:])}: beyond the engine's capacity by {e:.3g} km/s"
                          for t, e in zip(result.items, ex) if e > 1e-6]
+        problems += recheck.impulse_problems([t.branch for t in result.items], max(task.finish.window, task.expand.window) + 1)
+        return problems + Finish.sample_problems(task, result)
+
+    SAMPLE = 1
+    """Branches of a task whose final stage is computed again by :meth:`check_result`."""
+
+    @staticmethod
+    def sample_problems(task: FinishTask, result: StageResult) -> list:
+        """The final stage of a deterministic sample of the task's branches again: for every tour it gives,
+        the result must hold a tour of the same asteroids at least as good (the merge keeps one tour per
+        asteroid sequence, the best)."""
+        best = {t.branch.bodies: t for t in result.items}
+        problems = []
+        for i in recheck.sample_indices(task.task_id, len(task.branches), Finish.SAMPLE):
+            b = task.branches[i]
+            again = Finish.run_task(FinishTask(task.task_id, task.stage, (b,), task.finish, task.expand, task.capacity, task.add_body))
+            for t in again.items:
+                got = best.get(t.branch.bodies)
+                if got is None or got.sort_key > t.sort_key:
+                    problems.append(f"branch ...{b.bodies[-1]}: its tour ending {'-'.join(t.branch.bodies[-2:])} "
+                                    f"(final mass {t.final_mass_kg:.3f} kg, computed again here) is "
+                                    + ("missing from the result" if got is None else f"reported worse ({got.final_mass_kg:.3f} kg)"))
         return problems
 
     @staticmethod

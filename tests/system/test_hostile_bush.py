@@ -237,10 +237,9 @@ def test_forged_shooting_results_change_nothing(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Forgeries the content checks do not catch today (known gaps, kept here so that a fix shows up): the checks
-# trust the impulses a result reports, so a child or a tour whose impulses are made up (zero, or negative)
-# passes and, being the cheapest, would win its stage. With authentication only a worker's own credentials
-# can do this, for the tasks issued to it; without, anyone on the host (docs/security.md).
+# Forgeries only a re-solve catches: made-up impulses (zero, or negative), which would win their stage as the
+# cheapest, and withheld children. The checks solve the last legs of every child and tour again and expand a
+# deterministic sample of each task's parents again (kust.tour.recheck).
 
 
 @pytest.fixture(scope="module")
@@ -262,7 +261,6 @@ def first_expansion(tmp_path_factory):
     return plan
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the expansion check trusts the reported impulses (no leg is re-solved)")
 def test_a_child_with_made_up_zero_impulses_is_refused(first_expansion):
     plan = first_expansion
     tid, params = plan.step.tasks[0]
@@ -273,7 +271,6 @@ def test_a_child_with_made_up_zero_impulses_is_refused(first_expansion):
     assert problems
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the final-stage check does not require a finite impulse >= 0 at the rendezvous")
 def test_a_tour_with_a_negative_rendezvous_impulse_is_refused(first_expansion):
     from kust.tour.finish import CompleteTour
     from kust.tour.stages import KINDS, FinishTask, StageResult, task_from_dict
@@ -284,4 +281,21 @@ def test_a_tour_with_a_negative_rendezvous_impulse_is_refused(first_expansion):
     tour = CompleteTour(et.parents[0], -5.0)
     assert tour.final_mass_kg > 1500.0  # more than the spacecraft's initial mass
     problems = KINDS["finish"].check_result(task, StageResult(task.task_id, "finish", task.stage, (tour,)))
-    assert problems
+    assert problems and "rendezvous impulse -5.0" in problems[0]
+
+
+def test_a_result_withholding_children_is_refused_and_the_honest_one_accepted(first_expansion):
+    from kust.tour.stages import KINDS, task_from_dict
+
+    plan = first_expansion
+    tid, params = plan.step.tasks[0]
+    honest = KINDS["expand"].run_task(task_from_dict(params)).as_dict()
+    assert honest["items"]
+    problems, _ = plan.check(tid, json.loads(json.dumps(honest)))
+    assert problems == []
+    problems, _ = plan.check(tid, {**honest, "items": []})
+    assert problems and "not in the result" in problems[0]
+    shifted = json.loads(json.dumps(honest))
+    shifted["items"][0]["dv_kms"][-1] *= 0.5  # a cheaper impulse than its arcs need
+    problems, _ = plan.check(tid, shifted)
+    assert problems and "its arcs need" in " ".join(problems)
