@@ -158,6 +158,7 @@ class PlanRun:
             co._finished("failed", summary, self.write_partial(summary))
             return
         values = {tid: self.values.pop(tid) for tid, _ in step.tasks}
+        co.queue.release([tid for tid, _ in step.tasks])
         s = self.plan.complete(values, time.monotonic() - self.t_step)
         self._publish(s)
         self.log.info("stage %d %s done: %d kept, digest %s (%.1f s)", s["stage"], s["kind"], s["n_kept"], s["digest"][:16], s["wall_s"])

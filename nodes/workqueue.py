@@ -154,6 +154,14 @@ class WorkQueue:
         self._pending.append(spec.task_id)
         self._n_pending += 1
 
+    def release(self, task_ids) -> None:
+        """Drop the params of done tasks (a closed stage's inputs, no longer needed): a long run's queue
+        then holds ids and states, not every stage's branches."""
+        for tid in task_ids:
+            e = self._tasks.get(tid)
+            if e is not None and e.state == DONE and e.spec.params:
+                e.spec = TaskSpec(e.spec.task_id, e.spec.kind, e.spec.stage, {})
+
     # ---------------------------------------------------------------- queries
     def __len__(self) -> int:
         return len(self._tasks)

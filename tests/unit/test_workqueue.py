@@ -206,3 +206,13 @@ def test_a_result_for_an_attempt_never_issued_is_not_accepted():
     assert q.complete("t001", "w9", 1).status == "unknown"  # pending, never issued
     assert q.state("t001") == PENDING and q.state(a.task_id) == ASSIGNED
     assert q.complete(a.task_id, "w1", a.attempt).status == "accepted"
+
+
+def test_release_drops_the_params_of_done_tasks_only():
+    q = WorkQueue([TaskSpec("a", "k", 2, {"parents": [1, 2, 3]}), TaskSpec("b", "k", 2, {"parents": [4]})])
+    q.worker_alive("w1", 0.0)
+    a = q.assign("w1", 0.0)
+    assert q.complete(a.task_id, "w1", a.attempt).status == "accepted"
+    q.release(["a", "b"])
+    assert q.spec("a").params == {} and q.spec("a").kind == "k" and q.state("a") == "done"
+    assert q.spec("b").params == {"parents": [4]}  # not done: kept
