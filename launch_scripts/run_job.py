@@ -402,6 +402,16 @@ def verify_outputs(finished, out: Path, role: str) -> str:
     return ""
 
 
+def _shoot_lines(s: dict, best_line: str) -> str:
+    """One line per converted tour of a summary, then ``best_line`` (or that none validated)."""
+    out = ""
+    for t in s["tasks"]:
+        drops = f", dropped {', '.join(t['dropped'])}" if t["dropped"] else ""
+        mass = f"{t['final_mass_kg']:.3f} kg" if t["final_mass_kg"] is not None else "-"
+        out += f"  {t['task_id']}  K {t['K_before']} -> {t['K']}  {mass}  {'valid' if t['valid'] else 'NOT valid'}{drops}\n"
+    return out + (best_line or "  no tour gave a validated solution\n")
+
+
 def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, recordings, log_path, losses, ok) -> int:
     w = stream.write
     s = finished.summary
@@ -411,14 +421,8 @@ def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, 
     else:
         w("  no complete tour (none kept 500 kg, ended in time and fitted the engine)\n")
     if "shoot_digest" in s:
-        for t in s["tasks"]:
-            drops = f", dropped {', '.join(t['dropped'])}" if t["dropped"] else ""
-            mass = f"{t['final_mass_kg']:.3f} kg" if t["final_mass_kg"] is not None else "-"
-            w(f"  {t['task_id']}  K {t['K_before']} -> {t['K']}  {mass}  {'valid' if t['valid'] else 'NOT valid'}{drops}\n")
-        if s["best"] is None:
-            w("  no tour gave a validated solution\n")
-        else:
-            w(f"  low-thrust solution  K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n")
+        w(_shoot_lines(s, f"  low-thrust solution  K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n"
+                       if s["best"] is not None else ""))
     w(f"  tasks             {s['n_tasks']} ({s['n_reissued']} re-issued, {s['n_failures']} failures, {s['n_duplicates']} duplicate results)\n")
     w(f"  digest            {s['digest']}\n")
     for name, path in sorted(finished.outputs.items()):
@@ -479,14 +483,8 @@ def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers
         what, who = ("shooting", "shooter") if shooting else ("stage 1", "screener")
         w(f"kust run {run_id}: {what} {finished.status} in {elapsed:.1f} s with {n_workers} {who}(s)\n")
         if finished.status == "ok" and shooting:
-            for t in s["tasks"]:
-                drops = f", dropped {', '.join(t['dropped'])}" if t["dropped"] else ""
-                mass = f"{t['final_mass_kg']:.3f} kg" if t["final_mass_kg"] is not None else "-"
-                w(f"  {t['task_id']}  K {t['K_before']} -> {t['K']}  {mass}  {'valid' if t['valid'] else 'NOT valid'}{drops}\n")
-            if s["best"] is None:
-                w("  no tour gave a validated solution\n")
-            else:
-                w(f"  best              {s['best']}: K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n")
+            w(_shoot_lines(s, f"  best              {s['best']}: K = {s['K']}, final mass {s['final_mass_kg']:.3f} kg (validated)\n"
+                           if s["best"] is not None else ""))
             w(f"  digest            {s['digest']}\n")
         elif finished.status == "ok":
             w(f"  Lambert problems  {s['n_problems']} ({size['n_bodies']} asteroids x {size['n_launch']} launch epochs x {size['n_tof']} tofs)\n")

@@ -71,6 +71,46 @@ def alive(pids) -> set[int]:
     return left
 
 
+BUSH_PROFILE = """[run]
+name = "{name}"
+workers = {workers}
+until = "{until}"
+
+[coordinator]
+lease_s = 60.0
+retry_after_s = 0.05
+
+[coordinator.stage1]
+launch_first_mjd = 59000.0
+launch_last_mjd = 59120.0
+launch_step_days = 20.0
+body_stride = 3
+chunk_bodies = 100
+
+[coordinator.prune]
+keep = {keep}
+max_stages = {stages}
+
+[coordinator.expand]
+parents_per_task = 3
+
+[coordinator.finish]
+late_days = 3652.5
+n_targets = 3
+"""
+
+
+def write_bush_profile(path: Path, name: str = "bush-test", until: str = "solution", workers: int = 2, keep: int = 12,
+                       stages: int = 3, top: int | None = 1) -> Path:
+    """A small bush profile (every 3rd asteroid, 7 launch dates, B = ``keep``, ``stages`` expansions) for
+    system tests of the whole pipeline; ``top`` tours converted when ``until`` is "solution"."""
+    text = BUSH_PROFILE.format(name=name, until=until, workers=workers, keep=keep, stages=stages)
+    if top is not None:
+        text += f"\n[coordinator.shoot]\ntop = {top}\n"
+    path.write_text(text)
+    return path
+
+
 class KustRun:
     """`python -m kust run ARGS` in its own process group; stdout lines in a queue."""
 

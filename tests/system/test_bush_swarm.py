@@ -14,47 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from swarmproc import KustRun, node_pids
+from swarmproc import KustRun, node_pids, write_bush_profile
 
 from kust.tour.config import load_profile
 from kust.tour.stages import grow
 
-PROFILE = """[run]
-name = "bush-test"
-workers = 2
-until = "{until}"
-
-[coordinator]
-lease_s = 60.0
-retry_after_s = 0.05
-
-[coordinator.stage1]
-launch_first_mjd = 59000.0
-launch_last_mjd = 59120.0
-launch_step_days = 20.0
-body_stride = 3
-chunk_bodies = 100
-
-[coordinator.prune]
-keep = {keep}
-max_stages = {stages}
-
-[coordinator.expand]
-parents_per_task = 3
-
-[coordinator.finish]
-late_days = 3652.5
-n_targets = 3
-
-[coordinator.shoot]
-top = 1
-"""
-
-
 def _profile(tmp_path, until="solution", keep=12, stages=3) -> Path:
-    p = tmp_path / "bush.toml"
-    p.write_text(PROFILE.format(until=until, keep=keep, stages=stages))
-    return p
+    return write_bush_profile(tmp_path / "bush.toml", until=until, keep=keep, stages=stages)
 
 
 def _reference(profile: Path):

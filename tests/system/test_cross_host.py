@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from swarmproc import KustRun, descendants
+from swarmproc import KustRun, descendants, write_bush_profile
 
 import messages as M
 from kust.tour.config import load_profile
@@ -28,33 +28,6 @@ from nodes.tools import load
 HOST_ADDR, NS_ADDR = "10.231.0.1", "10.231.0.2"
 WAIT_S = 150
 
-PROFILE = """[run]
-name = "cross-host-test"
-workers = 1
-until = "bush"
-
-[coordinator]
-lease_s = 60.0
-retry_after_s = 0.05
-
-[coordinator.stage1]
-launch_first_mjd = 59000.0
-launch_last_mjd = 59120.0
-launch_step_days = 20.0
-body_stride = 3
-chunk_bodies = 100
-
-[coordinator.prune]
-keep = 12
-max_stages = 3
-
-[coordinator.expand]
-parents_per_task = 3
-
-[coordinator.finish]
-late_days = 3652.5
-n_targets = 3
-"""
 
 
 def _ip(*args, check=True):
@@ -95,8 +68,7 @@ def _free_port(addr: str) -> int:
 
 
 def test_a_run_with_its_expander_on_another_host(tmp_path, second_host):
-    prof = tmp_path / "cross.toml"
-    prof.write_text(PROFILE)
+    prof = write_bush_profile(tmp_path / "cross.toml", name="cross-host-test", until="bush", workers=1, top=None)
     ref = grow(load_profile(str(prof)).bush)
     out = tmp_path / "out"
     endpoint = f"tcp/{HOST_ADDR}:{_free_port(HOST_ADDR)}"

@@ -20,8 +20,8 @@ import zenoh
 
 import messages as M
 from nodes.runtime import close_session, session_config
-from swarmproc import KustRun, endpoint_and_run, environ, node_pids
-from test_bush_swarm import PROFILE, _kust, _reference, _same_as_grow
+from swarmproc import BUSH_PROFILE, KustRun, endpoint_and_run, environ, node_pids
+from test_bush_swarm import _kust, _reference, _same_as_grow
 
 TIMEOUT = 300
 OTHER_BODIES = ("2000SZ162", "2006QV89", "2001GP2")
@@ -29,7 +29,8 @@ OTHER_BODIES = ("2000SZ162", "2006QV89", "2001GP2")
 
 def _profile(tmp_path, until="bush", extra=""):
     p = tmp_path / "bush.toml"
-    text = PROFILE.format(until=until, keep=12, stages=3).replace("lease_s = 60.0", "lease_s = 60.0\n" + extra)
+    text = BUSH_PROFILE.format(name="bush-test", workers=2, until=until, keep=12, stages=3).replace("lease_s = 60.0", "lease_s = 60.0\n" + extra)
+    text += "\n[coordinator.shoot]\ntop = 1\n"
     p.write_text(text)
     return p
 

@@ -16,41 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from swarmproc import KustRun, node_pids
+from swarmproc import KustRun, node_pids, write_bush_profile
 
 import messages as M
 from nodes.tools import load
 
-PROFILE = """[run]
-name = "resilience-test"
-workers = 1
-until = "solution"
-
-[coordinator]
-lease_s = 60.0
-retry_after_s = 0.05
-
-[coordinator.stage1]
-launch_first_mjd = 59000.0
-launch_last_mjd = 59120.0
-launch_step_days = 20.0
-body_stride = 3
-chunk_bodies = 100
-
-[coordinator.prune]
-keep = 12
-max_stages = 3
-
-[coordinator.expand]
-parents_per_task = 3
-
-[coordinator.finish]
-late_days = 3652.5
-n_targets = 3
-
-[coordinator.shoot]
-top = 1
-"""
 
 WORKERS = ["--workers", "1", "--workers-per-role", "shooter=2"]  # two shooters: one can take over the other's tour
 WAIT_S = 150  # bound on any one wait; an undisturbed run takes ~15-40 s on 2 shared cores
@@ -76,8 +46,7 @@ def _outcome(out: Path) -> dict:
 def setup(tmp_path_factory):
     """The profile and the outcome of an undisturbed run of it (the reference)."""
     d = tmp_path_factory.mktemp("resilience")
-    prof = d / "resilience.toml"
-    prof.write_text(PROFILE)
+    prof = write_bush_profile(d / "resilience.toml", name="resilience-test", until="solution", workers=1, top=1)
     p = _kust("run", "--profile", prof, "--out", d / "reference", *WORKERS, cwd=d)
     assert p.returncode == 0, p.stdout + p.stderr
     ref = _outcome(d / "reference")
