@@ -301,7 +301,8 @@ def format_inspect(rep: dict) -> str:
     if not rep["stages"]:
         out.append("  none")
     for s in rep["stages"]:
-        label = (f"stage {s['stage']}" + (f" {s['kind']}" if s.get("kind") else "")) if s["stage"] >= 0 else "unknown stage"
+        shown_kind = s.get("kind") if s.get("kind") not in ("", "stage1.screen") else ""
+        label = (f"stage {s['stage']}" + (f" {shown_kind}" if shown_kind else "")) if s["stage"] >= 0 else "unknown stage"
         out.append(f"  {label}: {s['tasks']} tasks ({s['reissues']} re-issues), {s['tasks_with_result']} with a result "
                    f"({s['result_messages']} result messages), {s['failure_messages']} failures")
         if s["summary"]:

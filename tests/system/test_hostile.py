@@ -42,6 +42,15 @@ def _run(tmp_path, *args, extra="", run_extra="", tables=""):
     return KustRun(["--profile", str(prof), "--out", str(tmp_path / "out"), *args], cwd=tmp_path)
 
 
+def _wait(predicate, timeout) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
 def _up(run):
     assert run.wait_line(lambda l: l.startswith("stage 1: ") and "tasks done" in l, TIMEOUT), run.output
 
@@ -173,8 +182,8 @@ def test_config_and_cli_probes_get_one_line_and_exit_2(tmp_path):
         "[recorder]\nlease_sec = 30\n": "[recorder] lease_sec: unknown key",
         "[recorder]\nchunk_size = -1\n": "[recorder] chunk_size: expected an integer >= 1024",
         "[shooter]\nprefetch = 3\n": "[shooter] prefetch: expected true or false",
-        "[coordinator]\nx = " + "[" * 200 + "]" * 200 + "\n": "[coordinator] unknown key 'x'",
-        "[screener]\nheartbeat_s = " + "[" * 200 + "]" * 200 + "\n": "[screener] heartbeat_s: expected a positive number",
+        "[coordinator]\nx = " + "[" * 200 + "]" * 200 + "\n": "nested at most 32 deep",
+        "[screener]\nheartbeat_s = " + "[" * 200 + "]" * 200 + "\n": "nested at most 32 deep",
     }
     for text, expected in cases.items():
         prof = tmp_path / "bad.toml"
@@ -314,9 +323,19 @@ def test_a_fake_worker_returning_fabricated_transfers_changes_nothing(tmp_path, 
     sessions = []
     forged = 0
     try:
-        _up(run)
+        # ask from the moment the coordinator listens: the real screeners are still warming up then, so the
+        # fake one gets tasks even on a loaded machine
+        assert _wait(lambda: "coordinator" in node_pids(run.proc.pid), TIMEOUT), run.output
         endpoint, run_id = endpoint_and_run(run.proc.pid)
-        s = _client(endpoint)
+        s = None
+        deadline = time.monotonic() + TIMEOUT
+        while s is None:  # until the coordinator listens (bounded)
+            try:
+                s = _client(endpoint)
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
         sessions.append(s)
         token = s.liveliness().declare_token(f"kust/{run_id}/alive/screener/evil-1")  # noqa: F841 (kept alive)
         pub = s.declare_publisher(f"kust/{run_id}/results/evil-1", congestion_control=zenoh.CongestionControl.BLOCK)
