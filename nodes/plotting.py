@@ -34,16 +34,27 @@ def _safe(name: str) -> str:
 
 
 def plot_recording(path, out_dir) -> list:
-    """One residual plot per shooting task of the recording at ``path``: ``out_dir/residuals_<task id>.png``.
-    Returns the paths (empty when the recording has no shooting steps); a file that is not MCAP raises
+    """One residual plot per shooting task of the recording at ``path`` (or of the recordings, a list of
+    the parts of one run in order: a task's steps are joined across them): ``out_dir/residuals_<task id>.png``.
+    Returns the paths (empty when there are no shooting steps); a file that is not MCAP raises
     kust.errors.InputError."""
-    rec = load(path)
+    parts = [Path(p) for p in path] if isinstance(path, (list, tuple)) else [Path(path)]
+    steps_by_task: dict = {}
+    for part in parts:
+        for task_id, steps in shooting_steps(load(part)).items():
+            steps_by_task.setdefault(task_id, []).extend(steps)
     out = Path(out_dir)
-    written = []
-    for task_id, steps in shooting_steps(rec).items():
-        written.append(plot_residuals(steps, out / f"residuals_{_safe(task_id)}.png",
-                                      title=f"Shooting residuals, task {task_id} ({Path(path).name})"))
-    return written
+    names = ", ".join(p.name for p in parts)
+    return [plot_residuals(steps, out / f"residuals_{_safe(task_id)}.png", title=f"Shooting residuals, task {task_id} ({names})")
+            for task_id, steps in steps_by_task.items()]
+
+
+def recording_parts(run_dir) -> list:
+    """The run's recording files in order: run.mcap, then run.1.mcap, run.2.mcap, ... of restarted recorders."""
+    run_dir = Path(run_dir)
+    first = run_dir / RECORDING
+    more = sorted(run_dir.glob("run.*.mcap"), key=lambda p: int(p.name.split(".")[1]) if p.name.split(".")[1].isdigit() else -1)
+    return ([first] if first.is_file() else []) + [p for p in more if p.name.split(".")[1].isdigit()]
 
 
 def plot_run_dir(run_dir, out_dir=None) -> list:
@@ -52,6 +63,7 @@ def plot_run_dir(run_dir, out_dir=None) -> list:
     run_dir = Path(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir / PLOTS
     paths = plot_run(run_dir, out, require=False)
-    if (run_dir / RECORDING).is_file():
-        paths += plot_recording(run_dir / RECORDING, out)
+    parts = recording_parts(run_dir)  # a restarted recorder goes on in run.1.mcap, run.2.mcap, ...
+    if parts:
+        paths += plot_recording(parts, out)
     return paths

@@ -67,3 +67,11 @@ def test_not_a_recording(tmp_path, capsys):
     assert main(["plot", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "x.mcap: expected an MCAP file" in err
+
+
+def test_the_parts_of_a_recording_are_listed_in_order(tmp_path):
+    from nodes.plotting import recording_parts
+
+    for name in ("run.mcap", "run.10.mcap", "run.2.mcap", "run.1.mcap", "other.mcap", "run.x.mcap"):
+        (tmp_path / name).write_bytes(b"")
+    assert [p.name for p in recording_parts(tmp_path)] == ["run.mcap", "run.1.mcap", "run.2.mcap", "run.10.mcap"]
