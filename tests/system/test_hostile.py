@@ -312,7 +312,7 @@ def test_every_screener_killed_and_no_restarts_left_fails_the_run_with_a_clear_m
         run.kill_everything()
     assert rc == 1, run.output
     assert took < stall_s + 30, took  # a bounded wait, not a silent one
-    assert "stalled:" in run.output and "no live worker" in run.output, run.output
+    assert "stalled:" in run.output and "no live screener" in run.output, run.output
 
 
 def test_a_fake_worker_returning_fabricated_transfers_changes_nothing(tmp_path, reference):

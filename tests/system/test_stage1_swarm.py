@@ -226,12 +226,34 @@ def test_kust_run_rejects_a_bad_profile(tmp_path):
 
 
 @pytest.mark.slow
-def test_kust_run_default_full_grid(tmp_path):
-    """The README's main job: the whole stage-one grid with the default 2 screeners."""
+def test_kust_run_full_grid_stage_one(tmp_path):
+    """Stage one of the full profile: the whole grid with the default 2 screeners."""
     out = tmp_path / "full"
-    p = subprocess.run([sys.executable, "-m", "kust", "run", "--out", str(out)], capture_output=True, text=True,
-                       timeout=1800, cwd=tmp_path)
+    p = subprocess.run([sys.executable, "-m", "kust", "run", "--profile", "full", "--until", "stage1", "--out", str(out)],
+                       capture_output=True, text=True, timeout=1800, cwd=tmp_path)
     assert p.returncode == 0, p.stdout + p.stderr
     head, kept = screening.read_stage1(out / "stage1.json")
     assert head["n_problems"] == 1436 * 401 * 9
     assert head["n_kept"] == len(kept) > 0
+
+
+@pytest.mark.slow
+def test_the_readme_main_job_ends_with_a_validated_low_thrust_solution(tmp_path):
+    """`kust run --out out` on the shipped defaults: the bush, the conversion of its best tours, a solution
+    every GTOC4 rule passes, plots, the report, and a recording that re-derives."""
+    import json
+
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "kust", "run", "--out", str(out)], capture_output=True, text=True,
+                       timeout=1800, cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    summary = json.loads((out / "solution" / "summary.json").read_text())
+    assert summary["K"] >= 47
+    for name in ("bush.json", "report.html", "summary.json", "plots/trajectory.png", "plots/stage_thrust.png"):
+        assert (out / name).is_file(), name
+    assert sorted((out / "tours").glob("tour-*.json"))
+    v = subprocess.run([sys.executable, "-m", "kust", "validate", str(out / "solution")], capture_output=True, text=True, timeout=600)
+    assert v.returncode == 0, v.stdout + v.stderr
+    r = subprocess.run([sys.executable, "-m", "kust", "replay", "--verify", str(out / "run.mcap")], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0 and "OK: every decision re-derives" in r.stdout, r.stdout + r.stderr
