@@ -402,6 +402,20 @@ def verify_outputs(finished, out: Path, role: str) -> str:
     return ""
 
 
+def _write_outputs(w, finished) -> None:
+    for name, path in sorted(finished.outputs.items()):
+        w(f"  {name:<17} {path}\n")
+
+
+def _write_end(w, stream, recordings, log_path, losses, problems, ok) -> int:
+    """The recordings, losses and problems that end every summary; the exit code."""
+    _write_recordings(w, recordings, log_path, losses)
+    for p in problems:
+        w(f"problem: {p}\n")
+    stream.flush()
+    return 0 if ok else 1
+
+
 def _shoot_lines(s: dict, best_line: str) -> str:
     """One line per converted tour of a summary, then ``best_line`` (or that none validated)."""
     out = ""
@@ -425,13 +439,8 @@ def _write_bush_summary(stream, run_id, finished, problems, elapsed, n_workers, 
                        if s["best"] is not None else ""))
     w(f"  tasks             {s['n_tasks']} ({s['n_reissued']} re-issued, {s['n_failures']} failures, {s['n_duplicates']} duplicate results)\n")
     w(f"  digest            {s['digest']}\n")
-    for name, path in sorted(finished.outputs.items()):
-        w(f"  {name:<17} {path}\n")
-    _write_recordings(w, recordings, log_path, losses)
-    for p in problems:
-        w(f"problem: {p}\n")
-    stream.flush()
-    return 0 if ok else 1
+    _write_outputs(w, finished)
+    return _write_end(w, stream, recordings, log_path, losses, problems, ok)
 
 
 def _write_recordings(w, recordings, log_path, losses) -> None:
@@ -496,10 +505,5 @@ def _write_summary(stream, quiet, run_id, finished, problems, elapsed, n_workers
             w(f"  {s['error']}\n")
         else:
             w(f"  {s}\n")
-        for name, path in sorted(finished.outputs.items()):
-            w(f"  {name:<17} {path}\n")
-    _write_recordings(w, recordings, log_path, losses)
-    for p in problems:
-        w(f"problem: {p}\n")
-    stream.flush()
-    return 0 if ok else 1
+        _write_outputs(w, finished)
+    return _write_end(w, stream, recordings, log_path, losses, problems, ok)

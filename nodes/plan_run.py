@@ -48,6 +48,7 @@ class PlanRun:
         self.n_reissued_seen = 0
         self.t_step = time.monotonic()
         self.resumed = None  # {"recording", "run_id", "summaries"} of a resumed run
+        self._outputs: dict = {}  # name -> path of what _write wrote last
         if opts.get("resume_from"):
             self._resume(str(opts["resume_from"]))
         if self.plan.step is not None:
@@ -189,8 +190,6 @@ class PlanRun:
         return out
 
     # ------------------------------------------------------------------ outputs
-    _outputs: dict = {}
-
     def write_partial(self, summary: dict) -> dict:
         """Write what the run completed so far (a stop or a failure); returns the outputs written."""
         self._write(summary, partial=True)

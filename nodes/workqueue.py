@@ -319,18 +319,26 @@ class WorkQueue:
         e.worker_id = ""
         return Outcome("accepted", task_id, attempt, "late" if late else "")
 
+    def _current_attempt(self, task_id: str, worker_id: str, attempt: int):
+        """(entry, None) when ``attempt`` by ``worker_id`` is the task's current one; else (entry or None,
+        the 'unknown' / 'duplicate' / 'stale' outcome), counted."""
+        e = self._tasks.get(task_id)
+        if e is None:
+            return None, Outcome("unknown", task_id, attempt)
+        if e.state == DONE:
+            self.n_duplicates += 1
+            return e, Outcome("duplicate", task_id, attempt)
+        if e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt:
+            self.n_stale += 1
+            return e, Outcome("stale", task_id, attempt, f"current attempt is {e.attempt} held by {e.worker_id or 'nobody'}")
+        return e, None
+
     def fail(self, task_id: str, worker_id: str, attempt: int, error: str = "") -> Outcome:
         """The worker raised. Status: 'retry' (back in the queue), 'gave_up' (failed for good),
         'stale' (not the current attempt: ignored), 'duplicate' (already done), 'unknown'."""
-        e = self._tasks.get(task_id)
-        if e is None:
-            return Outcome("unknown", task_id, attempt)
-        if e.state == DONE:
-            self.n_duplicates += 1
-            return Outcome("duplicate", task_id, attempt)
-        if e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt:
-            self.n_stale += 1
-            return Outcome("stale", task_id, attempt, f"current attempt is {e.attempt} held by {e.worker_id or 'nobody'}")
+        e, early = self._current_attempt(task_id, worker_id, attempt)
+        if early is not None:
+            return early
         self.n_failures += 1
         self._assigned.pop(task_id, None)
         e.failures += 1
@@ -349,15 +357,9 @@ class WorkQueue:
         charging its failure budget, and the worker gets a strike: otherwise a fake worker answering with
         junk (without authentication anyone may, under any id) would get the same task back at once and
         give it up after ``max_failures`` answers. 'stale', 'duplicate', 'unknown' as for :meth:`fail`."""
-        e = self._tasks.get(task_id)
-        if e is None:
-            return Outcome("unknown", task_id, attempt)
-        if e.state == DONE:
-            self.n_duplicates += 1
-            return Outcome("duplicate", task_id, attempt)
-        if e.state != ASSIGNED or e.worker_id != worker_id or e.attempt != attempt:
-            self.n_stale += 1
-            return Outcome("stale", task_id, attempt, f"current attempt is {e.attempt} held by {e.worker_id or 'nobody'}")
+        e, early = self._current_attempt(task_id, worker_id, attempt)
+        if early is not None:
+            return early
         self._assigned.pop(task_id, None)
         e.errors.append(f"attempt {attempt} on {worker_id}: {error}")
         e.worker_id = ""
